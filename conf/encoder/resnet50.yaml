@@ -1,0 +1,9 @@
+# torchvision ResNet-50, built with weights=None (never downloads).
+# weights_path: a local torchvision ImageNet state dict (.pth); null keeps the random init.
+# in_channels != 3 replaces conv1 (pretrained RGB filters averaged, see ResNetEncoder).
+_target_: navlab.encoders.ResNetEncoder
+depth: 50
+in_channels: 3
+embedding_dim: 512
+weights_path: null
+normalize: true

@@ -1,0 +1,36 @@
+# navlab-pretrain: train an encoder on play data with one objective; writes encoder.pt.
+# Compose: navlab-pretrain encoder=nature_cnn objective=tcn data=atari_play trainer=cpu logger=csv
+defaults:
+  - encoder: nature_cnn
+  - objective: tcn
+  - data: atari_play
+  - trainer: cpu
+  - logger: csv
+  - hydra: default
+  - _self_
+  - experiment: null
+
+task_name: pretrain
+# The dataset decides how many channels an observation has; every encoder takes that many.
+encoder:
+  in_channels: ${data.channels}
+seed: 0
+# null: a new run; true: continue the newest run of this task_name that has a last checkpoint;
+# a path: continue that run directory.
+resume: null
+
+paths:
+  data_dir: ${oc.env:NAVLAB_DATA_DIR,data}
+  output_dir: ${hydra:runtime.output_dir}
+
+optimizer:
+  _target_: torch.optim.Adam
+  _partial_: true
+  lr: 1.0e-4
+  betas: [0.5, 0.999]
+# Linear decay of the learning rate to lr_final_factor * lr over the whole run (upstream VEP).
+lr_final_factor: 0.0
+# The newest checkpoint (last.ckpt) is what resume continues from.
+checkpoint:
+  every_n_train_steps: 200
+threads: null  # torch threads; null = every core

@@ -1,0 +1,10 @@
+_target_: lightning.pytorch.Trainer
+accelerator: cpu
+devices: 1
+max_epochs: 1
+max_steps: -1
+log_every_n_steps: 10
+val_check_interval: 1.0
+gradient_clip_val: null
+deterministic: true
+enable_progress_bar: true

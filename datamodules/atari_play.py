@@ -1,0 +1,214 @@
+"""Play data of one or more ALE games as batches of (anchor, positive, negative) frames."""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset, Sampler
+
+from navlab.samplers import TripletIndices
+from navlab.storage import FrameDataset
+
+SamplerFactory = Callable[..., object]
+
+
+class PlayFrames:
+    """Several frame datasets seen as one index space (game g's frames follow game g-1's).
+
+    Args:
+        datasets: one dataset per game, in order.
+    """
+
+    def __init__(self, datasets: Sequence[FrameDataset]) -> None:
+        self.datasets = list(datasets)
+        sizes = [len(d) for d in self.datasets]
+        self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def episodes(self) -> tuple[np.ndarray, np.ndarray]:
+        """Returns (starts, ends) of every episode, in global indices, ends exclusive."""
+        starts, ends = zip(*(d.episodes() for d in self.datasets), strict=True)
+        shift = self.offsets[:-1]
+        return (
+            np.concatenate([s + o for s, o in zip(starts, shift, strict=True)]),
+            np.concatenate([e + o for e, o in zip(ends, shift, strict=True)]),
+        )
+
+    def stacked(self, indices: np.ndarray, k: int) -> np.ndarray:
+        """Returns (N, k, H, W) uint8 frame stacks ending at the global ``indices`` (N,)."""
+        which = np.searchsorted(self.offsets, indices, side="right") - 1
+        out = np.empty((len(indices), k, *self.datasets[0].frame_shape), dtype=np.uint8)
+        for g in np.unique(which):
+            sel = which == g
+            out[sel] = self.datasets[g].stacked(indices[sel] - self.offsets[g], k=k)
+        return out
+
+    @property
+    def content_hash(self) -> str:
+        """A hash over the member datasets' content hashes, in order."""
+        h = hashlib.sha256()
+        for d in self.datasets:
+            h.update(d.content_hash.encode())
+        return h.hexdigest()
+
+
+class TripletBatches(Dataset):
+    """Item i is a whole batch of triplet frames, a pure function of (seed, i).
+
+    That makes a run reproducible whatever the number of workers, and lets a resumed run
+    continue with exactly the batches it would have seen.
+
+    Args:
+        frames: the frame source.
+        sampler: draws triplet indices with ``sample(rng, n)``.
+        batch_size: triplets per batch.
+        frame_stack: frames per observation (channels of the encoder input).
+        seed: base seed.
+    """
+
+    def __init__(
+        self, frames: PlayFrames, sampler, *, batch_size: int, frame_stack: int, seed: int
+    ) -> None:
+        self.frames, self.sampler = frames, sampler
+        self.batch_size, self.frame_stack, self.seed = batch_size, frame_stack, seed
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        """Returns batch ``i``: uint8 tensors (B, frame_stack, H, W) under each triplet key."""
+        rng = np.random.default_rng([self.seed, i])
+        idx: TripletIndices = self.sampler.sample(rng, self.batch_size)
+        k = self.frame_stack
+        return {key: torch.from_numpy(self.frames.stacked(v, k)) for key, v in idx.items()}
+
+
+class EpochBatches(Sampler[int]):
+    """Batch ids ``epoch * num_batches + j`` for the epoch's batches j = start .. num_batches-1.
+
+    Lightning calls ``set_epoch`` before each epoch; ``start`` > 0 continues an interrupted epoch.
+    ``len`` stays the whole epoch, which is what Lightning counts a resumed epoch against.
+    """
+
+    def __init__(self, num_batches: int) -> None:
+        self.num_batches, self.epoch, self.start = num_batches, 0, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        if epoch != self.epoch:
+            self.epoch, self.start = epoch, 0
+
+    def __len__(self) -> int:
+        return self.num_batches
+
+    def __iter__(self):
+        first = self.epoch * self.num_batches
+        return iter(range(first + self.start, first + self.num_batches))
+
+
+class AtariPlayDataModule(L.LightningDataModule):
+    """Triplet batches over recorded play data of ``games`` (``root/<Game>`` each).
+
+    Episodes are split into train and validation by a seeded draw per game.
+
+    Args:
+        root: directory holding one dataset per game.
+        games: game names, e.g. ``["DemonAttack", "SpaceInvaders"]``.
+        sampler: builds the index sampler from ``starts=`` and ``ends=`` episode bounds.
+        frame_stack: frames per observation.
+        batch_size: triplets per batch.
+        val_fraction: share of each game's episodes held out for validation.
+        num_workers: DataLoader worker processes.
+        seed: fixes the split and every batch.
+        batches_per_epoch: default: train frames // batch_size (one pass over the data).
+        val_batches: validation batches (fixed across the run).
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        games: Sequence[str],
+        sampler: SamplerFactory,
+        *,
+        frame_stack: int = 1,
+        batch_size: int = 32,
+        val_fraction: float = 0.1,
+        num_workers: int = 0,
+        seed: int = 0,
+        batches_per_epoch: int | None = None,
+        val_batches: int = 8,
+    ) -> None:
+        super().__init__()
+        if not games:
+            raise ValueError("data.games: expected at least one game")
+        if not 0.0 <= val_fraction < 1.0:
+            raise ValueError(f"data.datamodule.val_fraction: expected [0, 1), got {val_fraction}")
+        self.root, self.games = Path(root), list(games)
+        self.make_sampler, self.frame_stack = sampler, frame_stack
+        self.batch_size, self.val_fraction = batch_size, val_fraction
+        self.num_workers, self.seed = num_workers, seed
+        self.batches_per_epoch, self.val_batches = batches_per_epoch, val_batches
+        self.frames: PlayFrames | None = None
+
+    def prepare(self) -> PlayFrames:
+        """Opens (once) and returns the frame source; errors name a missing or bad dataset."""
+        if self.frames is None:
+            datasets = []
+            for game in self.games:
+                try:
+                    datasets.append(FrameDataset(self.root / game))
+                except FileNotFoundError as err:
+                    hint = f"record it first: navlab-data data.games=[{game}]"
+                    raise FileNotFoundError(f"{err} ({hint})") from None
+            self.frames = PlayFrames(datasets)
+        return self.frames
+
+    def split(self) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+        """Returns ((train starts, ends), (val starts, ends)) in global indices."""
+        frames = self.prepare()
+        starts, ends = frames.episodes()
+        game = np.searchsorted(frames.offsets, starts, side="right") - 1
+        rng = np.random.default_rng([self.seed, 0x5EED])
+        val = np.zeros(len(starts), dtype=bool)
+        for g in range(len(self.games)):
+            eps = np.flatnonzero(game == g)
+            n_val = int(round(self.val_fraction * len(eps)))
+            if len(eps) > 1 and self.val_fraction > 0:
+                n_val = min(max(n_val, 1), len(eps) - 1)
+                val[rng.choice(eps, size=n_val, replace=False)] = True
+        return (starts[~val], ends[~val]), (starts[val], ends[val])
+
+    def setup(self, stage: str | None = None) -> None:
+        frames = self.prepare()
+        (ts, te), (vs, ve) = self.split()
+        n_train = int((te - ts).sum())
+        common = dict(batch_size=self.batch_size, frame_stack=self.frame_stack)
+        self.train_set = TripletBatches(
+            frames, self.make_sampler(starts=ts, ends=te), seed=self.seed, **common
+        )
+        per_epoch = self.batches_per_epoch or max(1, n_train // self.batch_size)
+        self.train_order = EpochBatches(per_epoch)
+        self.val_set = None
+        if len(vs):
+            self.val_set = TripletBatches(
+                frames, self.make_sampler(starts=vs, ends=ve), seed=self.seed + 1, **common
+            )
+
+    def _loader(self, dataset: TripletBatches, order: Sampler[int]) -> DataLoader:
+        return DataLoader(dataset, batch_size=None, sampler=order, num_workers=self.num_workers)
+
+    def train_dataloader(self) -> DataLoader:
+        if self.trainer is not None:
+            # A resumed run continues its epoch with the batches it would have seen.
+            self.train_order.epoch = self.trainer.current_epoch
+            done = self.trainer.fit_loop.epoch_loop.batch_progress.current.completed
+            self.train_order.start = done if done < self.train_order.num_batches else 0
+        return self._loader(self.train_set, self.train_order)
+
+    def val_dataloader(self) -> DataLoader:
+        if self.val_set is None:
+            return []
+        return self._loader(self.val_set, range(self.val_batches))

@@ -1,0 +1,140 @@
+"""Console entry points; each is a Hydra app over a root config in ``conf/``.
+
+This is the only module that reads the whole config: it turns config nodes into plain arguments
+for the factories and classes it calls.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+CONF = str(Path(__file__).resolve().parent.parent / "conf")
+log = logging.getLogger("navlab")
+
+
+def _reports_errors(app: Callable[[DictConfig], None]) -> Callable[[DictConfig], None]:
+    """Turns a bad-input error into one line on stderr and exit status 2.
+
+    Set ``NAVLAB_TRACEBACK=1`` to see the whole traceback instead.
+    """
+
+    @functools.wraps(app)
+    def run(cfg: DictConfig) -> None:
+        try:
+            app(cfg)
+        except (ValueError, FileNotFoundError, KeyError) as err:
+            if os.environ.get("NAVLAB_TRACEBACK"):
+                raise
+            message = err.args[0] if isinstance(err, KeyError) and err.args else err
+            print(f"{Path(sys.argv[0]).name}: error: {message}", file=sys.stderr)
+            sys.exit(2)
+
+    return run
+
+
+def _set_threads(threads: int | None) -> None:
+    import torch
+
+    torch.set_num_threads(threads or os.cpu_count() or 1)
+
+
+@hydra.main(version_base="1.3", config_path=CONF, config_name="pretrain")
+@_reports_errors
+def pretrain(cfg: DictConfig) -> None:
+    """``navlab-pretrain``: train an encoder with one objective and write ``encoder.pt``."""
+    import lightning as L
+    from hydra.utils import instantiate
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    from navlab.encoders import save_encoder
+    from navlab.pretrain import EncoderPretrainModule, check_artifact
+    from navlab.pretrain.checkpointing import AtomicCheckpointIO
+    from navlab.tracking import find_resume_dir, write_run_manifest
+
+    _set_threads(cfg.threads)
+    run_dir = Path(cfg.paths.output_dir)
+    resume_dir = find_resume_dir(cfg.resume, run_dir.parent)
+    if resume_dir is not None:
+        # Everything the resumed run writes goes on in its own directory.
+        run_dir = resume_dir
+        OmegaConf.update(cfg, "paths.output_dir", str(run_dir))
+        log.info("resuming %s", run_dir)
+    L.seed_everything(cfg.seed, workers=True)
+    encoder = instantiate(cfg.encoder)
+    datamodule = None
+    dataset_hash = None
+    if cfg.objective.train:
+        datamodule = instantiate(cfg.data.datamodule)
+        dataset_hash = datamodule.prepare().content_hash
+    module = EncoderPretrainModule(
+        encoder, instantiate(cfg.objective.criterion), instantiate(cfg.optimizer),
+        lr_final_factor=cfg.lr_final_factor,
+    )
+    ckpt_dir = run_dir / "checkpoints"
+    if datamodule is not None:
+        trainer = instantiate(
+            cfg.trainer,
+            default_root_dir=str(run_dir),
+            plugins=[AtomicCheckpointIO()],
+            logger=[instantiate(node) for node in cfg.logger.values()],
+            callbacks=[
+                ModelCheckpoint(
+                    dirpath=ckpt_dir, save_last=True, save_top_k=0,
+                    every_n_train_steps=cfg.checkpoint.every_n_train_steps,
+                )
+            ],
+        )
+        last = ckpt_dir / "last.ckpt"
+        trainer.fit(module, datamodule=datamodule, ckpt_path=last if resume_dir else None)
+        trainer.save_checkpoint(last)
+    artifact = save_encoder(
+        run_dir / "encoder.pt", module.encoder, OmegaConf.to_container(cfg.encoder, resolve=True),
+        dataset_hash=dataset_hash,
+        metadata={"objective": cfg.objective.name, "seed": cfg.seed},
+    )
+    diff = check_artifact(
+        module.encoder, artifact, in_channels=cfg.encoder.in_channels, seed=cfg.seed
+    )
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
+    write_run_manifest(
+        run_dir, task="pretrain", config=resolved,
+        inputs={"dataset": dataset_hash} if dataset_hash else {},
+        outputs={"encoder": str(artifact), "reload_max_abs_diff": diff},
+    )
+    print(f"encoder: {artifact} (reloaded with load_encoder: max |embedding diff| = {diff:g})")
+    print(f"logs:    {run_dir}")
+
+
+@hydra.main(version_base="1.3", config_path=CONF, config_name="data")
+@_reports_errors
+def data(cfg: DictConfig) -> None:
+    """``navlab-data``: record or import a dataset (``data=atari_play``)."""
+    from navlab.envs.atari import record_play
+    from navlab.tracking import write_run_manifest
+
+    _set_threads(cfg.threads)
+    d = cfg.data
+    root = Path(d.root)
+    made = {}
+    for game in d.games:
+        out = record_play(
+            game, root / game, num_frames=d.frames_per_game, agent=d.agent, seed=cfg.seed,
+            shard_size=d.shard_size, num_envs=d.num_envs,
+            repeat_action_probability=d.sticky_action_prob,
+        )
+        made[game] = str(out)
+        log.info("%s: %s", game, out)
+    write_run_manifest(
+        cfg.paths.output_dir, task="data", config=OmegaConf.to_container(cfg, resolve=True),
+        outputs=made,
+    )
+    print(f"datasets: {root} ({', '.join(d.games)})")

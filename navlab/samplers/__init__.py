@@ -1,0 +1,5 @@
+"""Index samplers: they draw frame indices only; datamodules read the frames."""
+
+from navlab.samplers.tcn import TCNSampler, TripletIndices
+
+__all__ = ["TCNSampler", "TripletIndices"]

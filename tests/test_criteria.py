@@ -1,0 +1,48 @@
+import pytest
+import torch
+
+from navlab.pretrain import TripletCriterion
+from navlab.pretrain.criteria import LOSSES
+
+
+def _triplets(b=6, d=8, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    a = torch.randn(b, d, generator=g)
+    return a, a + 0.1 * torch.randn(b, d, generator=g), torch.randn(b, d, generator=g)
+
+
+def test_triplet_matches_eq_3_1():
+    a, p, n = _triplets()
+    expected = torch.relu(((a - p) ** 2).sum(1) - ((a - n) ** 2).sum(1) + 0.5).mean()
+    got = TripletCriterion("triplet", margin=0.5)(a, p, n)
+    torch.testing.assert_close(got, expected)
+
+
+def test_contrastive_groups_anchor_with_its_positive():
+    # Anchor i == positive i, and negatives far apart from everything: every positive pair costs
+    # 0 and every negative pair is beyond the margin, so the loss is exactly 0.
+    a = torch.eye(4) * 10
+    n = -torch.eye(4) * 10
+    assert TripletCriterion("contrastive")(a, a.clone(), n).item() == 0.0
+    # Swapping positives and negatives makes the positive pairs far: a large loss.
+    assert TripletCriterion("contrastive")(a, n, a.clone()).item() > 1.0
+
+
+@pytest.mark.parametrize("loss", LOSSES)
+def test_every_loss_prefers_true_positives(loss):
+    a, p, n = _triplets(b=16, d=16, seed=3)
+    crit = TripletCriterion(loss)
+    assert crit(a, p, n) < crit(a, n, p)
+
+
+@pytest.mark.parametrize("loss", LOSSES)
+def test_every_loss_has_gradients(loss):
+    a, p, n = (x.requires_grad_() for x in _triplets(b=8, d=4, seed=4))
+    TripletCriterion(loss, margin=10.0)(a, p, n).backward()
+    for x in (a, p, n):
+        assert torch.isfinite(x.grad).all() and x.grad.abs().sum() > 0
+
+
+def test_unknown_loss_names_the_key():
+    with pytest.raises(ValueError, match="objective.criterion.loss"):
+        TripletCriterion("hinge")
