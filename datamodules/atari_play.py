@@ -204,7 +204,8 @@ class AtariPlayDataModule(L.LightningDataModule):
         if self.trainer is not None:
             # A resumed run continues its epoch with the batches it would have seen.
             self.train_order.epoch = self.trainer.current_epoch
-            done = self.trainer.fit_loop.epoch_loop.batch_progress.current.completed
+            # "processed": a checkpoint from on_train_batch_end has not counted "completed" yet.
+            done = self.trainer.fit_loop.epoch_loop.batch_progress.current.processed
             self.train_order.start = done if done < self.train_order.num_batches else 0
         return self._loader(self.train_set, self.train_order)
 

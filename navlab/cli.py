@@ -30,7 +30,7 @@ def _reports_errors(app: Callable[[DictConfig], None]) -> Callable[[DictConfig],
     def run(cfg: DictConfig) -> None:
         try:
             app(cfg)
-        except (ValueError, FileNotFoundError, KeyError) as err:
+        except (ValueError, FileNotFoundError, FileExistsError, KeyError) as err:
             if os.environ.get("NAVLAB_TRACEBACK"):
                 raise
             message = err.args[0] if isinstance(err, KeyError) and err.args else err
@@ -58,10 +58,16 @@ def pretrain(cfg: DictConfig) -> None:
     from navlab.pretrain import EncoderPretrainModule, check_artifact
     from navlab.pretrain.checkpointing import AtomicCheckpointIO
     from navlab.tracking import find_resume_dir, write_run_manifest
+    from navlab.tracking.runs import LAST_CHECKPOINT
 
     _set_threads(cfg.threads)
     run_dir = Path(cfg.paths.output_dir)
     resume_dir = find_resume_dir(cfg.resume, run_dir.parent)
+    if resume_dir is None and (run_dir / LAST_CHECKPOINT).exists():
+        raise FileExistsError(
+            f"{run_dir} already holds a run: continue it with resume={run_dir} "
+            "or write elsewhere (hydra.run.dir=...)"
+        )
     if resume_dir is not None:
         # Everything the resumed run writes goes on in its own directory.
         run_dir = resume_dir
@@ -78,7 +84,7 @@ def pretrain(cfg: DictConfig) -> None:
         encoder, instantiate(cfg.objective.criterion), instantiate(cfg.optimizer),
         lr_final_factor=cfg.lr_final_factor,
     )
-    ckpt_dir = run_dir / "checkpoints"
+    ckpt_dir = (run_dir / LAST_CHECKPOINT).parent
     if datamodule is not None:
         trainer = instantiate(
             cfg.trainer,
@@ -92,9 +98,12 @@ def pretrain(cfg: DictConfig) -> None:
                 )
             ],
         )
-        last = ckpt_dir / "last.ckpt"
-        trainer.fit(module, datamodule=datamodule, ckpt_path=last if resume_dir else None)
-        trainer.save_checkpoint(last)
+        last = run_dir / LAST_CHECKPOINT
+        trainer.fit(
+            module, datamodule=datamodule, ckpt_path=last if resume_dir else None,
+            weights_only=True,
+        )
+        trainer.save_checkpoint(last, weights_only=False)
     artifact = save_encoder(
         run_dir / "encoder.pt", module.encoder, OmegaConf.to_container(cfg.encoder, resolve=True),
         dataset_hash=dataset_hash,

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import DictConfig, open_dict
+
+from navlab.storage import ShardWriter
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 
@@ -32,3 +35,22 @@ def compose_cfg(tmp_path):
 
     yield _compose
     GlobalHydra.instance().clear()
+
+
+PLAY_COLUMNS = {"reward": np.float32, "terminal": bool, "truncated": bool, "episode": np.int64}
+
+
+def write_game(root, episode_lengths, *, value_offset=0, frame_shape=(8, 8), shard_size=37):
+    """Writes a synthetic play dataset whose frame i is filled with (value_offset + i) % 256."""
+    with ShardWriter(
+        root, frame_shape=frame_shape, columns=PLAY_COLUMNS, shard_size=shard_size
+    ) as w:
+        i = 0
+        for ep, n in enumerate(episode_lengths):
+            values = (value_offset + i + np.arange(n)) % 256
+            frames = np.broadcast_to(values[:, None, None], (n, *frame_shape)).astype(np.uint8)
+            terminal = np.zeros(n, bool)
+            terminal[-1] = True
+            w.extend(frames, reward=np.zeros(n, np.float32), terminal=terminal,
+                     truncated=np.zeros(n, bool), episode=np.full(n, ep))
+            i += n

@@ -1,26 +1,11 @@
 import numpy as np
 import pytest
 import torch
+from conftest import write_game
 
 from datamodules.atari_play import AtariPlayDataModule, EpochBatches
 from navlab.samplers import TCNSampler
-from navlab.storage import DatasetError, ShardWriter
-
-COLUMNS = {"reward": np.float32, "terminal": bool, "truncated": bool, "episode": np.int64}
-
-
-def write_game(root, episode_lengths, *, value_offset=0):
-    """A synthetic game whose frame i is filled with (value_offset + i) % 256."""
-    with ShardWriter(root, frame_shape=(8, 8), columns=COLUMNS, shard_size=37) as w:
-        i = 0
-        for ep, n in enumerate(episode_lengths):
-            values = (value_offset + i + np.arange(n)) % 256
-            frames = np.broadcast_to(values[:, None, None], (n, 8, 8)).astype(np.uint8)
-            terminal = np.zeros(n, bool)
-            terminal[-1] = True
-            w.extend(frames, reward=np.zeros(n, np.float32), terminal=terminal,
-                     truncated=np.zeros(n, bool), episode=np.full(n, ep))
-            i += n
+from navlab.storage import DatasetError
 
 
 @pytest.fixture

@@ -1,11 +1,7 @@
 # @package _global_
-# A few minutes on 2 CPU cores: small recordings of both training games, a fraction of an epoch.
+# A few minutes on 2 CPU cores: TCN on small recordings of both training games (make demo).
 defaults:
   - override /objective: tcn
-data:
-  frames_per_game: 6000
-  num_envs: 4
-  shard_size: 2000
 trainer:
   max_steps: 150
   val_check_interval: 50

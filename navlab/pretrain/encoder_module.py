@@ -57,11 +57,17 @@ class EncoderPretrainModule(L.LightningModule):
 
     def configure_optimizers(self):
         optimizer = self._make_optimizer(self.encoder.parameters())
-        total = max(1, int(self.trainer.estimated_stepping_batches))
         end = self.lr_final_factor
+        horizon: list[int] = []
 
         def factor(step: int) -> float:
-            return 1.0 - (1.0 - end) * min(step, total) / total
+            if step == 0:
+                return 1.0
+            # Asked lazily: estimating the run length builds the train dataloader, which must
+            # happen after a resumed run has restored its loop state, not here.
+            if not horizon:
+                horizon.append(max(1, int(self.trainer.estimated_stepping_batches)))
+            return 1.0 - (1.0 - end) * min(step, horizon[0]) / horizon[0]
 
         scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
         schedule = {"scheduler": scheduler, "interval": "step"}

@@ -1,0 +1,1 @@
+"""Benchmarks (`make bench`): each writes benchmarks/results/<name>.json."""

@@ -1,0 +1,141 @@
+"""`make bench`: measures the foundation's hot paths and writes JSON under benchmarks/results/.
+
+Run one with ``python -m benchmarks.run NAME``; no name runs them all.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from navlab.storage import ShardWriter, atomic_write_json
+
+RESULTS = Path(__file__).resolve().parent / "results"
+BENCHMARKS: dict[str, Callable[[Path], dict]] = {}
+
+
+def benchmark(fn: Callable[[Path], dict]) -> Callable[[Path], dict]:
+    BENCHMARKS[fn.__name__] = fn
+    return fn
+
+
+def _best_rate(fn: Callable[[], int], repeats: int = 5) -> float:
+    """Items per second of the fastest of ``repeats`` calls (fn returns its item count)."""
+    best = 0.0
+    for _ in range(repeats):
+        t = time.perf_counter()
+        n = fn()
+        best = max(best, n / (time.perf_counter() - t))
+    return best
+
+
+def _synthetic_play(root: Path, frames: int, episode_length: int = 1000) -> Path:
+    columns = {"reward": np.float32, "terminal": bool, "truncated": bool, "episode": np.int64}
+    rng = np.random.default_rng(0)
+    chunk = rng.integers(0, 256, (episode_length, 84, 84), dtype=np.uint8)
+    with ShardWriter(root, frame_shape=(84, 84), columns=columns, shard_size=10_000) as w:
+        for ep in range(frames // episode_length):
+            terminal = np.zeros(episode_length, bool)
+            terminal[-1] = True
+            w.extend(chunk, reward=np.zeros(episode_length, np.float32), terminal=terminal,
+                     truncated=np.zeros(episode_length, bool),
+                     episode=np.full(episode_length, ep))
+    return root
+
+
+@benchmark
+def tcn_sampler(tmp: Path) -> dict:
+    """Triplet index draws per second on a 1M-frame index (1000 episodes of 1000 frames)."""
+    from navlab.samplers import TCNSampler
+
+    starts = np.arange(0, 1_000_000, 1000)
+    sampler = TCNSampler(starts, starts + 1000)
+    rng = np.random.default_rng(0)
+    rate = _best_rate(lambda: len(sampler.sample(rng, 4096)["anchor"]))
+    return {"triplets_per_s": rate, "batch": 4096, "index_frames": 1_000_000}
+
+
+@benchmark
+def frame_gather(tmp: Path) -> dict:
+    """Random gathers of single frames and 4-stacks from a memory-mapped 50k-frame dataset."""
+    from navlab.storage import FrameDataset
+
+    t = time.perf_counter()
+    ds = FrameDataset(_synthetic_play(tmp / "play", 50_000))
+    write_s = time.perf_counter() - t
+    rng = np.random.default_rng(0)
+    single = _best_rate(lambda: len(ds.frames(rng.integers(0, len(ds), 3 * 256))))
+    stacked = _best_rate(lambda: len(ds.stacked(rng.integers(0, len(ds), 3 * 256), k=4)))
+    return {
+        "frames": 50_000, "write_frames_per_s": 50_000 / write_s,
+        "gather_frames_per_s": single, "gather_stacks4_per_s": stacked,
+    }
+
+
+@benchmark
+def pretrain_step(tmp: Path) -> dict:
+    """TCN step of a Nature-CNN (batch 32 triplets): the share of time the data path costs."""
+    from datamodules.atari_play import PlayFrames, TripletBatches
+    from navlab.encoders import NatureCNN
+    from navlab.pretrain import EncoderPretrainModule, TripletCriterion
+    from navlab.samplers import TCNSampler
+    from navlab.storage import FrameDataset
+
+    frames = PlayFrames([FrameDataset(_synthetic_play(tmp / "play", 20_000))])
+    starts, ends = frames.episodes()
+    batches = TripletBatches(
+        frames, TCNSampler(starts, ends), batch_size=32, frame_stack=1, seed=0
+    )
+    module = EncoderPretrainModule(
+        NatureCNN(in_channels=1), TripletCriterion(),
+        lambda p: torch.optim.Adam(p, lr=1e-4),
+    )
+    opt = torch.optim.Adam(module.encoder.parameters(), lr=1e-4)
+
+    def step(batch):
+        opt.zero_grad()
+        module._loss(batch).backward()
+        opt.step()
+
+    fixed = batches[0]
+    n = 30
+    for i in range(3):
+        step(batches[i])
+    t = time.perf_counter()
+    for _ in range(n):
+        step(fixed)
+    compute = (time.perf_counter() - t) / n
+    t = time.perf_counter()
+    for i in range(n):
+        batches[i]
+    data = (time.perf_counter() - t) / n
+    return {
+        "threads": torch.get_num_threads(), "step_s_preloaded": compute,
+        "batch_load_s": data, "data_share_single_process": data / (data + compute),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("names", nargs="*", choices=[[], *BENCHMARKS], default=[])
+    names = parser.parse_args().names or list(BENCHMARKS)
+    torch.set_num_threads(os.cpu_count() or 1)
+    machine = {"cpus": os.cpu_count(), "platform": platform.platform(),
+               "torch": torch.__version__, "date": time.strftime("%Y-%m-%d")}
+    for name in names:
+        with tempfile.TemporaryDirectory() as tmp:
+            result = {"benchmark": name, "machine": machine, **BENCHMARKS[name](Path(tmp))}
+        atomic_write_json(RESULTS / f"{name}.json", result)
+        print(name, {k: v for k, v in result.items() if k not in ("machine", "benchmark")})
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Environments and their data builders: ``atari`` (ALE play data), and one subpackage per world."""

@@ -1,0 +1,143 @@
+"""navlab-pretrain end to end on a small synthetic play dataset (a few steps per run)."""
+
+import csv
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import write_game
+
+from navlab.encoders import load_encoder, read_artifact
+from navlab.storage import FrameDataset
+
+BIN = Path(sys.executable).parent
+GAMES = ("DemonAttack", "SpaceInvaders")
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data")
+    for g, game in enumerate(GAMES):
+        write_game(root / "atari_play" / game, [120, 90, 150, 80, 110], value_offset=50 * g,
+                   frame_shape=(84, 84), shard_size=200)
+    return root
+
+
+def pretrain(data_dir, run_dir, *overrides, wait=True):
+    cmd = [
+        str(BIN / "navlab-pretrain"), f"paths.data_dir={data_dir}", f"hydra.run.dir={run_dir}",
+        "data.datamodule.batch_size=8", "data.datamodule.num_workers=0",
+        "trainer.enable_progress_bar=false", "trainer.log_every_n_steps=1",
+        "encoder.embedding_dim=32", *overrides,
+    ]
+    if not wait:
+        return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+
+
+def metric_rows(run_dir):
+    with open(run_dir / "csv" / "metrics.csv") as f:
+        return [r for r in csv.DictReader(f) if r.get("train/loss")]
+
+
+def test_run_writes_a_true_artifact_metrics_and_manifest(data_dir, tmp_path):
+    run = tmp_path / "run"
+    out = pretrain(data_dir, run, "trainer.max_steps=5")
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "max |embedding diff| = 0)" in out.stdout
+    encoder = load_encoder(run / "encoder.pt")
+    assert not encoder.training and not any(p.requires_grad for p in encoder.parameters())
+    assert encoder(torch.rand(2, 1, 84, 84)).shape == (2, 32)
+    # The artifact and the manifest name the data they came from.
+    hashes = [FrameDataset(data_dir / "atari_play" / g).content_hash for g in GAMES]
+    manifest = json.loads((run / "manifest.json").read_text())
+    payload = read_artifact(run / "encoder.pt")
+    assert payload["dataset_hash"] == manifest["inputs"]["dataset"]
+    assert len(payload["dataset_hash"]) == 64 and payload["dataset_hash"] not in hashes
+    assert manifest["config"]["objective"]["name"] == "tcn"
+    assert [int(r["step"]) for r in metric_rows(run)] == list(range(5))
+    assert (run / "config.yaml").is_file() and (run / "checkpoints" / "last.ckpt").is_file()
+
+
+def test_killed_run_resumes_to_the_same_weights_and_keeps_its_log(data_dir, tmp_path):
+    args = ("trainer.max_steps=30", "checkpoint.every_n_train_steps=3")
+    full = tmp_path / "full"
+    assert pretrain(data_dir, full, *args).returncode == 0
+    killed = tmp_path / "killed"
+    proc = pretrain(data_dir, killed, *args, wait=False)
+    deadline = time.time() + 120
+    while not (killed / "checkpoints" / "last.ckpt").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait()
+    step = torch.load(killed / "checkpoints" / "last.ckpt", weights_only=True)["global_step"]
+    assert 0 < step < 30, "the run finished before it could be killed"
+    out = pretrain(data_dir, tmp_path / "ignored", f"resume={killed}", *args)
+    assert out.returncode == 0, out.stderr[-2000:]
+    a = read_artifact(full / "encoder.pt")["state_dict"]
+    b = read_artifact(killed / "encoder.pt")["state_dict"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    # One row per step, the pre-kill rows kept and the replayed ones not doubled.
+    assert [int(r["step"]) for r in metric_rows(killed)] == list(range(30))
+    assert [r["train/loss"] for r in metric_rows(killed)] == [
+        r["train/loss"] for r in metric_rows(full)
+    ]
+
+
+def test_random_objective_needs_no_data_and_is_seeded(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for run in (a, b):
+        out = pretrain(tmp_path / "no_data", run, "objective=random")
+        assert out.returncode == 0, out.stderr[-2000:]
+    sa, sb = read_artifact(a / "encoder.pt"), read_artifact(b / "encoder.pt")
+    assert sa["metadata"]["objective"] == "random" and sa["dataset_hash"] is None
+    assert all(torch.equal(sa["state_dict"][k], sb["state_dict"][k]) for k in sa["state_dict"])
+
+
+def _one_line_error(out, *needles):
+    assert out.returncode == 2, out.stderr[-2000:]
+    lines = [ln for ln in out.stderr.splitlines() if "error:" in ln]
+    assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr[-2000:]
+    for needle in needles:
+        assert needle in lines[0]
+
+
+def test_missing_data_is_one_line_naming_the_dataset(tmp_path):
+    out = pretrain(tmp_path / "nothing", tmp_path / "run", "trainer.max_steps=1")
+    _one_line_error(out, "DemonAttack", "manifest.json", "navlab-data")
+
+
+def test_truncated_shard_is_one_line_naming_the_file(data_dir, tmp_path):
+    import shutil
+
+    broken = tmp_path / "data"
+    shutil.copytree(data_dir, broken)
+    shard = sorted((broken / "atari_play" / "SpaceInvaders").glob("frames-*.npy"))[0]
+    shard.write_bytes(shard.read_bytes()[:1000])
+    out = pretrain(broken, tmp_path / "run", "trainer.max_steps=1")
+    _one_line_error(out, shard.name)
+
+
+def test_resume_without_checkpoint_is_one_line(data_dir, tmp_path):
+    out = pretrain(data_dir, tmp_path / "run", f"resume={tmp_path / 'nope'}")
+    _one_line_error(out, "resume=", "last.ckpt")
+
+
+def test_unknown_option_is_rejected_naming_the_group(data_dir, tmp_path):
+    out = pretrain(data_dir, tmp_path / "run", "objective=nope")
+    assert out.returncode != 0 and "objective/nope" in out.stderr
+    out = pretrain(data_dir, tmp_path / "run", "trainer.no_such_key=1")
+    assert out.returncode != 0 and "no_such_key" in out.stderr
+
+
+def test_a_new_run_never_overwrites_an_old_one(data_dir, tmp_path):
+    run = tmp_path / "run"
+    assert pretrain(data_dir, run, "trainer.max_steps=2").returncode == 0
+    before = (run / "encoder.pt").read_bytes()
+    out = pretrain(data_dir, run, "trainer.max_steps=2", "seed=1")
+    _one_line_error(out, "already holds a run", "resume=")
+    assert (run / "encoder.pt").read_bytes() == before
