@@ -19,12 +19,12 @@ install: $(STAMP)
 # The demo: record play data of both training games, then pretrain a TCN encoder on it.
 DEMO       := outputs/demo
 DEMO_DATA  := paths.data_dir=$(DEMO)/data
-DEMO_PLAY  := data.frames_per_game=20000 data.shard_size=5000
+DEMO_PLAY  := data.frames_per_game=30000 data.shard_size=5000
 
 demo: $(STAMP)
 	$(BIN)/navlab-data $(DEMO_DATA) $(DEMO_PLAY) hydra.run.dir=$(DEMO)/data/log
 	rm -rf $(DEMO)/pretrain
-	$(BIN)/navlab-pretrain experiment=tcn_atari_smoke $(DEMO_DATA) hydra.run.dir=$(DEMO)/pretrain
+	$(BIN)/navlab-pretrain experiment=tcn_atari_demo $(DEMO_DATA) hydra.run.dir=$(DEMO)/pretrain
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

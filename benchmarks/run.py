@@ -45,9 +45,13 @@ def _synthetic_play(root: Path, frames: int, episode_length: int = 1000) -> Path
         for ep in range(frames // episode_length):
             terminal = np.zeros(episode_length, bool)
             terminal[-1] = True
-            w.extend(chunk, reward=np.zeros(episode_length, np.float32), terminal=terminal,
-                     truncated=np.zeros(episode_length, bool),
-                     episode=np.full(episode_length, ep))
+            w.extend(
+                chunk,
+                reward=np.zeros(episode_length, np.float32),
+                terminal=terminal,
+                truncated=np.zeros(episode_length, bool),
+                episode=np.full(episode_length, ep),
+            )
     return root
 
 
@@ -75,8 +79,10 @@ def frame_gather(tmp: Path) -> dict:
     single = _best_rate(lambda: len(ds.frames(rng.integers(0, len(ds), 3 * 256))))
     stacked = _best_rate(lambda: len(ds.stacked(rng.integers(0, len(ds), 3 * 256), k=4)))
     return {
-        "frames": 50_000, "write_frames_per_s": 50_000 / write_s,
-        "gather_frames_per_s": single, "gather_stacks4_per_s": stacked,
+        "frames": 50_000,
+        "write_frames_per_s": 50_000 / write_s,
+        "gather_frames_per_s": single,
+        "gather_stacks4_per_s": stacked,
     }
 
 
@@ -91,11 +97,10 @@ def pretrain_step(tmp: Path) -> dict:
 
     frames = PlayFrames([FrameDataset(_synthetic_play(tmp / "play", 20_000))])
     starts, ends = frames.episodes()
-    batches = TripletBatches(
-        frames, TCNSampler(starts, ends), batch_size=32, frame_stack=1, seed=0
-    )
+    batches = TripletBatches(frames, TCNSampler(starts, ends), batch_size=32, frame_stack=1, seed=0)
     module = EncoderPretrainModule(
-        NatureCNN(in_channels=1), TripletCriterion(),
+        NatureCNN(in_channels=1),
+        TripletCriterion(),
         lambda p: torch.optim.Adam(p, lr=1e-4),
     )
     opt = torch.optim.Adam(module.encoder.parameters(), lr=1e-4)
@@ -118,8 +123,10 @@ def pretrain_step(tmp: Path) -> dict:
         batches[i]
     data = (time.perf_counter() - t) / n
     return {
-        "threads": torch.get_num_threads(), "step_s_preloaded": compute,
-        "batch_load_s": data, "data_share_single_process": data / (data + compute),
+        "threads": torch.get_num_threads(),
+        "step_s_preloaded": compute,
+        "batch_load_s": data,
+        "data_share_single_process": data / (data + compute),
     }
 
 
@@ -128,8 +135,12 @@ def main() -> None:
     parser.add_argument("names", nargs="*", choices=[[], *BENCHMARKS], default=[])
     names = parser.parse_args().names or list(BENCHMARKS)
     torch.set_num_threads(os.cpu_count() or 1)
-    machine = {"cpus": os.cpu_count(), "platform": platform.platform(),
-               "torch": torch.__version__, "date": time.strftime("%Y-%m-%d")}
+    machine = {
+        "cpus": os.cpu_count(),
+        "platform": platform.platform(),
+        "torch": torch.__version__,
+        "date": time.strftime("%Y-%m-%d"),
+    }
     for name in names:
         with tempfile.TemporaryDirectory() as tmp:
             result = {"benchmark": name, "machine": machine, **BENCHMARKS[name](Path(tmp))}

@@ -34,16 +34,21 @@ def _reports_errors(app: Callable[[DictConfig], None]) -> Callable[[DictConfig],
             if os.environ.get("NAVLAB_TRACEBACK"):
                 raise
             message = err.args[0] if isinstance(err, KeyError) and err.args else err
-            print(f"{Path(sys.argv[0]).name}: error: {message}", file=sys.stderr)
+            line = "; ".join(part.strip() for part in str(message).splitlines() if part.strip())
+            print(f"{Path(sys.argv[0]).name}: error: {line}", file=sys.stderr)
             sys.exit(2)
 
     return run
 
 
-def _set_threads(threads: int | None) -> None:
+def _setup(threads: int | None) -> None:
+    """Sets torch's thread count and leaves console logging to Hydra's handlers alone."""
+    import lightning  # noqa: F401 - imported here so that its log handler exists to remove
     import torch
 
     torch.set_num_threads(threads or os.cpu_count() or 1)
+    # Lightning adds its own stderr handler and still propagates to Hydra's: every line twice.
+    logging.getLogger("lightning").handlers.clear()
 
 
 @hydra.main(version_base="1.3", config_path=CONF, config_name="pretrain")
@@ -60,7 +65,7 @@ def pretrain(cfg: DictConfig) -> None:
     from navlab.tracking import find_resume_dir, write_run_manifest
     from navlab.tracking.runs import LAST_CHECKPOINT
 
-    _set_threads(cfg.threads)
+    _setup(cfg.threads)
     run_dir = Path(cfg.paths.output_dir)
     resume_dir = find_resume_dir(cfg.resume, run_dir.parent)
     if resume_dir is None and (run_dir / LAST_CHECKPOINT).exists():
@@ -81,7 +86,9 @@ def pretrain(cfg: DictConfig) -> None:
         datamodule = instantiate(cfg.data.datamodule)
         dataset_hash = datamodule.prepare().content_hash
     module = EncoderPretrainModule(
-        encoder, instantiate(cfg.objective.criterion), instantiate(cfg.optimizer),
+        encoder,
+        instantiate(cfg.objective.criterion),
+        instantiate(cfg.optimizer),
         lr_final_factor=cfg.lr_final_factor,
     )
     ckpt_dir = (run_dir / LAST_CHECKPOINT).parent
@@ -93,19 +100,25 @@ def pretrain(cfg: DictConfig) -> None:
             logger=[instantiate(node) for node in cfg.logger.values()],
             callbacks=[
                 ModelCheckpoint(
-                    dirpath=ckpt_dir, save_last=True, save_top_k=0,
+                    dirpath=ckpt_dir,
+                    save_last=True,
+                    save_top_k=0,
                     every_n_train_steps=cfg.checkpoint.every_n_train_steps,
                 )
             ],
         )
         last = run_dir / LAST_CHECKPOINT
         trainer.fit(
-            module, datamodule=datamodule, ckpt_path=last if resume_dir else None,
+            module,
+            datamodule=datamodule,
+            ckpt_path=last if resume_dir else None,
             weights_only=True,
         )
         trainer.save_checkpoint(last, weights_only=False)
     artifact = save_encoder(
-        run_dir / "encoder.pt", module.encoder, OmegaConf.to_container(cfg.encoder, resolve=True),
+        run_dir / "encoder.pt",
+        module.encoder,
+        OmegaConf.to_container(cfg.encoder, resolve=True),
         dataset_hash=dataset_hash,
         metadata={"objective": cfg.objective.name, "seed": cfg.seed},
     )
@@ -115,7 +128,9 @@ def pretrain(cfg: DictConfig) -> None:
     resolved = OmegaConf.to_container(cfg, resolve=True)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
     write_run_manifest(
-        run_dir, task="pretrain", config=resolved,
+        run_dir,
+        task="pretrain",
+        config=resolved,
         inputs={"dataset": dataset_hash} if dataset_hash else {},
         outputs={"encoder": str(artifact), "reload_max_abs_diff": diff},
     )
@@ -130,20 +145,32 @@ def data(cfg: DictConfig) -> None:
     from navlab.envs.atari import record_play
     from navlab.tracking import write_run_manifest
 
-    _set_threads(cfg.threads)
+    _setup(cfg.threads)
     d = cfg.data
     root = Path(d.root)
     made = {}
     for game in d.games:
         out = record_play(
-            game, root / game, num_frames=d.frames_per_game, agent=d.agent, seed=cfg.seed,
-            shard_size=d.shard_size, num_envs=d.num_envs,
+            game,
+            root / game,
+            num_frames=d.frames_per_game,
+            agent=d.agent,
+            seed=cfg.seed,
+            shard_size=d.shard_size,
+            num_envs=d.num_envs,
             repeat_action_probability=d.sticky_action_prob,
         )
         made[game] = str(out)
         log.info("%s: %s", game, out)
+    # The datamodule node belongs to navlab-pretrain (it names the objective's sampler).
+    recording = {
+        k: OmegaConf.to_container(v, resolve=True) if OmegaConf.is_config(v) else v
+        for k, v in ((k, d[k]) for k in d if k != "datamodule")
+    }
     write_run_manifest(
-        cfg.paths.output_dir, task="data", config=OmegaConf.to_container(cfg, resolve=True),
+        cfg.paths.output_dir,
+        task="data",
         outputs=made,
+        config={"seed": cfg.seed, "data": recording},
     )
     print(f"datasets: {root} ({', '.join(d.games)})")

@@ -51,6 +51,11 @@ def write_game(root, episode_lengths, *, value_offset=0, frame_shape=(8, 8), sha
             frames = np.broadcast_to(values[:, None, None], (n, *frame_shape)).astype(np.uint8)
             terminal = np.zeros(n, bool)
             terminal[-1] = True
-            w.extend(frames, reward=np.zeros(n, np.float32), terminal=terminal,
-                     truncated=np.zeros(n, bool), episode=np.full(n, ep))
+            w.extend(
+                frames,
+                reward=np.zeros(n, np.float32),
+                terminal=terminal,
+                truncated=np.zeros(n, bool),
+                episode=np.full(n, ep),
+            )
             i += n

@@ -22,17 +22,27 @@ GAMES = ("DemonAttack", "SpaceInvaders")
 def data_dir(tmp_path_factory):
     root = tmp_path_factory.mktemp("data")
     for g, game in enumerate(GAMES):
-        write_game(root / "atari_play" / game, [120, 90, 150, 80, 110], value_offset=50 * g,
-                   frame_shape=(84, 84), shard_size=200)
+        write_game(
+            root / "atari_play" / game,
+            [120, 90, 150, 80, 110],
+            value_offset=50 * g,
+            frame_shape=(84, 84),
+            shard_size=200,
+        )
     return root
 
 
 def pretrain(data_dir, run_dir, *overrides, wait=True):
     cmd = [
-        str(BIN / "navlab-pretrain"), f"paths.data_dir={data_dir}", f"hydra.run.dir={run_dir}",
-        "data.datamodule.batch_size=8", "data.datamodule.num_workers=0",
-        "trainer.enable_progress_bar=false", "trainer.log_every_n_steps=1",
-        "encoder.embedding_dim=32", *overrides,
+        str(BIN / "navlab-pretrain"),
+        f"paths.data_dir={data_dir}",
+        f"hydra.run.dir={run_dir}",
+        "data.datamodule.batch_size=8",
+        "data.datamodule.num_workers=0",
+        "trainer.enable_progress_bar=false",
+        "trainer.log_every_n_steps=1",
+        "encoder.embedding_dim=32",
+        *overrides,
     ]
     if not wait:
         return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
