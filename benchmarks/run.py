@@ -107,7 +107,7 @@ def pretrain_step(tmp: Path) -> dict:
 
     def step(batch):
         opt.zero_grad()
-        module._loss(batch).backward()
+        module.criterion(module.encoder, batch)["loss"].backward()
         opt.step()
 
     fixed = batches[0]

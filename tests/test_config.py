@@ -42,7 +42,8 @@ def test_every_objective_builds_sampler_and_criterion(compose_cfg, name):
     batch = sampler.sample(np.random.default_rng(0), 4)
     criterion = instantiate(cfg.objective.criterion)
     z = {k: torch.randn(4, 8) for k in batch}
-    assert torch.isfinite(criterion(z["anchor"], z["positive"], z["negative"]))
+    assert set(z) == {"anchor", "positive", "negative"}
+    assert torch.isfinite(criterion.score(z["anchor"], z["positive"], z["negative"]))
 
 
 @pytest.mark.parametrize("name", group_options("data"))

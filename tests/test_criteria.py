@@ -14,7 +14,7 @@ def _triplets(b=6, d=8, seed=0):
 def test_triplet_matches_eq_3_1():
     a, p, n = _triplets()
     expected = torch.relu(((a - p) ** 2).sum(1) - ((a - n) ** 2).sum(1) + 0.5).mean()
-    got = TripletCriterion("triplet", margin=0.5)(a, p, n)
+    got = TripletCriterion("triplet", margin=0.5).score(a, p, n)
     torch.testing.assert_close(got, expected)
 
 
@@ -23,22 +23,22 @@ def test_contrastive_groups_anchor_with_its_positive():
     # 0 and every negative pair is beyond the margin, so the loss is exactly 0.
     a = torch.eye(4) * 10
     n = -torch.eye(4) * 10
-    assert TripletCriterion("contrastive")(a, a.clone(), n).item() == 0.0
+    assert TripletCriterion("contrastive").score(a, a.clone(), n).item() == 0.0
     # Swapping positives and negatives makes the positive pairs far: a large loss.
-    assert TripletCriterion("contrastive")(a, n, a.clone()).item() > 1.0
+    assert TripletCriterion("contrastive").score(a, n, a.clone()).item() > 1.0
 
 
 @pytest.mark.parametrize("loss", LOSSES)
 def test_every_loss_prefers_true_positives(loss):
     a, p, n = _triplets(b=16, d=16, seed=3)
     crit = TripletCriterion(loss)
-    assert crit(a, p, n) < crit(a, n, p)
+    assert crit.score(a, p, n) < crit.score(a, n, p)
 
 
 @pytest.mark.parametrize("loss", LOSSES)
 def test_every_loss_has_gradients(loss):
     a, p, n = (x.requires_grad_() for x in _triplets(b=8, d=4, seed=4))
-    TripletCriterion(loss, margin=10.0)(a, p, n).backward()
+    TripletCriterion(loss, margin=10.0).score(a, p, n).backward()
     for x in (a, p, n):
         assert torch.isfinite(x.grad).all() and x.grad.abs().sum() > 0
 

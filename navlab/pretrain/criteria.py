@@ -1,15 +1,21 @@
-"""Criteria: turn a batch of triplet embeddings into a loss with one of the metric objectives."""
+"""Criteria: score an encoder on a batch with one of the objectives (``criterion(encoder, batch)``).
+
+Each returns a dict of scalars with the training loss under ``"loss"``.
+"""
 
 from __future__ import annotations
 
 import torch
+from torch import nn
 
 from navlab import objectives
+from navlab.encoders import to_float_image
 
 LOSSES = ("triplet", "contrastive", "infonce", "snn")
+TRIPLET_KEYS = ("anchor", "positive", "negative")
 
 
-class TripletCriterion:
+class TripletCriterion(nn.Module):
     """Scores (anchor, positive, negative) embeddings with a selectable metric loss.
 
     ``triplet`` is thesis eq. 3.1; ``contrastive`` (upstream default), ``infonce`` (eq. 3.2) and
@@ -35,13 +41,22 @@ class TripletCriterion:
         pos_margin: float = 0.0,
         neg_margin: float = 1.0,
     ) -> None:
+        super().__init__()
         if loss not in LOSSES:
             raise ValueError(f"objective.criterion.loss: expected one of {LOSSES}, got {loss!r}")
         self.loss = loss
         self.margin, self.distance, self.temperature = margin, distance, temperature
         self.pos_margin, self.neg_margin = pos_margin, neg_margin
 
-    def __call__(
+    def forward(
+        self, encoder: nn.Module, batch: dict[str, torch.Tensor]
+    ) -> dict[str, torch.Tensor]:
+        """Scores ``batch[k]``: (B, C, H, W) uint8 frames under each of the triplet keys."""
+        # One forward over all three keeps batch-norm statistics shared and beats three calls.
+        frames = torch.cat([batch[k] for k in TRIPLET_KEYS])
+        return {"loss": self.score(*encoder(to_float_image(frames)).chunk(3))}
+
+    def score(
         self, anchor: torch.Tensor, positive: torch.Tensor, negative: torch.Tensor
     ) -> torch.Tensor:
         """Returns the scalar loss of embeddings of shape (B, D) each."""
@@ -64,3 +79,24 @@ class TripletCriterion:
         return objectives.soft_nearest_neighbor_loss(
             embeddings, labels, temperature=self.temperature
         )
+
+
+class ReconstructionCriterion(nn.Module):
+    """Reconstructs a binary target map from the embedding (thesis eq. 2.1, BCE from logits).
+
+    Args:
+        decoder: maps embeddings (B, D) to logits (B, C, H, W), e.g. ``BEVDecoder``.
+    """
+
+    def __init__(self, decoder: nn.Module) -> None:
+        super().__init__()
+        self.decoder = decoder
+
+    def forward(
+        self, encoder: nn.Module, batch: dict[str, torch.Tensor]
+    ) -> dict[str, torch.Tensor]:
+        """Scores ``batch["image"]`` (B, C, H, W) uint8 against ``batch["target"]`` (B, C', H', W')
+        binary maps."""
+        logits = self.decoder(encoder(to_float_image(batch["image"])))
+        loss = objectives.bce_reconstruction_loss(logits, batch["target"].to(logits.dtype))
+        return {"loss": loss}

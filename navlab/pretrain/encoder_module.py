@@ -8,19 +8,20 @@ import lightning as L
 import torch
 from torch import nn
 
-from navlab.encoders import to_float_image
-
-Criterion = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
-TRIPLET_KEYS = ("anchor", "positive", "negative")
-
 
 class EncoderPretrainModule(L.LightningModule):
-    """Trains ``encoder`` on batches of (anchor, positive, negative) frames.
+    """Trains ``encoder`` with a pluggable criterion.
+
+    The criterion is an ``nn.Module`` called as ``criterion(encoder, batch)`` that returns a dict
+    of scalars with the loss under ``"loss"``; every entry is logged as ``train/<name>`` and
+    ``val/<name>``. What a batch holds is the criterion's business: (anchor, positive, negative)
+    frames for the metric objectives, (image, target) for reconstruction. Parameters of the
+    criterion (a decoder, a projection head) are trained with the encoder's.
 
     Args:
         encoder: maps float images (B, C, H, W) in [0, 1] to embeddings (B, D).
-        criterion: maps the three (B, D) embeddings to a scalar loss.
-        optimizer: builds the optimizer from the encoder's parameters.
+        criterion: scores the encoder on a batch.
+        optimizer: builds the optimizer from the parameters to train.
         lr_final_factor: the learning rate decays linearly from lr to lr * lr_final_factor over
             the run's optimizer steps (upstream VEP: linear decay).
     """
@@ -28,7 +29,7 @@ class EncoderPretrainModule(L.LightningModule):
     def __init__(
         self,
         encoder: nn.Module,
-        criterion: Criterion,
+        criterion: nn.Module,
         optimizer: Callable[..., torch.optim.Optimizer],
         *,
         lr_final_factor: float = 0.0,
@@ -39,24 +40,21 @@ class EncoderPretrainModule(L.LightningModule):
         self._make_optimizer = optimizer
         self.lr_final_factor = lr_final_factor
 
-    def _loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        # batch[k]: (B, C, H, W) uint8. One forward over all three keeps batch-norm statistics
-        # shared and is faster than three calls.
-        frames = torch.cat([batch[k] for k in TRIPLET_KEYS])
-        z = self.encoder(to_float_image(frames))
-        return self.criterion(*z.chunk(3))
+    def _step(self, batch: dict[str, torch.Tensor], stage: str) -> torch.Tensor:
+        terms = self.criterion(self.encoder, batch)
+        for name, value in terms.items():
+            self.log(f"{stage}/{name}", value, prog_bar=name == "loss")
+        return terms["loss"]
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
-        loss = self._loss(batch)
-        self.log("train/loss", loss, prog_bar=True)
         self.log("train/lr", self.trainer.optimizers[0].param_groups[0]["lr"])
-        return loss
+        return self._step(batch, "train")
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
-        self.log("val/loss", self._loss(batch), prog_bar=True)
+        self._step(batch, "val")
 
     def configure_optimizers(self):
-        optimizer = self._make_optimizer(self.encoder.parameters())
+        optimizer = self._make_optimizer(self.parameters())
         end = self.lr_final_factor
         horizon: list[int] = []
 

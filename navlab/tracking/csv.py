@@ -13,40 +13,33 @@ from lightning.pytorch.loggers.logger import rank_zero_experiment
 class _KeepingWriter(ExperimentWriter):
     """Lightning's writer deletes an existing ``metrics.csv``; this one carries its rows over.
 
-    Rows at or after the first step the resumed run logs are dropped: the resumed run logs those
-    steps again from its checkpoint.
+    Rows at or after the first step the resumed run logs are dropped when it first saves: the
+    resumed run logs those steps again from its checkpoint.
     """
 
     def __init__(self, log_dir: str) -> None:
-        path = os.path.join(log_dir, self.NAME_METRICS_FILE)
-        rows: list[dict[str, str]] = []
+        self._rows: list[dict[str, str]] = []
         header: list[str] = []
+        path = os.path.join(log_dir, self.NAME_METRICS_FILE)
         if os.path.isfile(path):
             with open(path, newline="") as f:
                 reader = csv.DictReader(f)
-                rows, header = list(reader), list(reader.fieldnames or [])
+                self._rows, header = list(reader), list(reader.fieldnames or [])
         super().__init__(log_dir)
         self.metrics_keys = sorted(header)
-        # Put the old rows straight back, so that a resumed run that logs nothing loses nothing.
-        self._write(rows)
-        self._pending = bool(rows)
-        self._rows = rows
 
-    def _write(self, rows: list[dict[str, str]]) -> None:
-        if not rows:
-            if os.path.isfile(self.metrics_file_path):
-                os.remove(self.metrics_file_path)
-            return
-        with open(self.metrics_file_path, "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=self.metrics_keys)
-            writer.writeheader()
-            writer.writerows(rows)
+    def _check_log_dir_exists(self) -> None:
+        """Keeps what is there (the parent warns, then deletes ``metrics.csv``)."""
 
     def save(self) -> None:
-        if self._pending and self.metrics:
+        if self._rows and self.metrics:
             first = min(int(m["step"]) for m in self.metrics)
-            self._write([r for r in self._rows if r.get("step") and int(r["step"]) < first])
-            self._pending, self._rows = False, []
+            kept = [r for r in self._rows if r.get("step") and int(r["step"]) < first]
+            with open(self.metrics_file_path, "w", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=self.metrics_keys)
+                writer.writeheader()
+                writer.writerows(kept)
+            self._rows = []
         super().save()
 
 

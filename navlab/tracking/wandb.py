@@ -28,7 +28,4 @@ def wandb_logger(
     if mode not in MODES:
         raise ValueError(f"logger.wandb.mode: expected one of {MODES}, got {mode!r}")
     offline = mode == "offline" or (mode == "auto" and not os.environ.get("WANDB_API_KEY"))
-    # Offline runs must not phone home.
-    if offline:
-        os.environ.setdefault("WANDB_MODE", "offline")
     return WandbLogger(project=project, save_dir=str(save_dir), name=name, offline=offline)
