@@ -58,10 +58,10 @@ def _synthetic_play(root: Path, frames: int, episode_length: int = 1000) -> Path
 @benchmark
 def tcn_sampler(tmp: Path) -> dict:
     """Triplet index draws per second on a 1M-frame index (1000 episodes of 1000 frames)."""
-    from navlab.samplers import TCNSampler
+    from navlab.samplers import PlayIndex, TCNSampler
 
     starts = np.arange(0, 1_000_000, 1000)
-    sampler = TCNSampler(starts, starts + 1000)
+    sampler = TCNSampler(PlayIndex.from_episodes(starts, starts + 1000))
     rng = np.random.default_rng(0)
     rate = _best_rate(lambda: len(sampler.sample(rng, 4096)["anchor"]))
     return {"triplets_per_s": rate, "batch": 4096, "index_frames": 1_000_000}
@@ -89,15 +89,16 @@ def frame_gather(tmp: Path) -> dict:
 @benchmark
 def pretrain_step(tmp: Path) -> dict:
     """TCN step of a Nature-CNN (batch 32 triplets): the share of time the data path costs."""
-    from datamodules.atari_play import PlayFrames, TripletBatches
+    from datamodules.atari_play import PlayFrames, SampledBatches
     from navlab.encoders import NatureCNN
     from navlab.pretrain import EncoderPretrainModule, TripletCriterion
     from navlab.samplers import TCNSampler
     from navlab.storage import FrameDataset
 
     frames = PlayFrames([FrameDataset(_synthetic_play(tmp / "play", 20_000))])
-    starts, ends = frames.episodes()
-    batches = TripletBatches(frames, TCNSampler(starts, ends), batch_size=32, frame_stack=1, seed=0)
+    batches = SampledBatches(
+        frames, TCNSampler(frames.index()), batch_size=32, frame_stack=1, seed=0
+    )
     module = EncoderPretrainModule(
         NatureCNN(in_channels=1),
         TripletCriterion(),

@@ -1,9 +1,10 @@
-"""Play data of one or more ALE games as batches of (anchor, positive, negative) frames."""
+"""Play data of one or more ALE games as sampled batches of frames (triplets and the like)."""
 
 from __future__ import annotations
 
 import hashlib
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import lightning as L
@@ -11,7 +12,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from navlab.samplers import TripletIndices
+from navlab.samplers import PlayIndex
 from navlab.storage import FrameDataset
 
 SamplerFactory = Callable[..., object]
@@ -32,13 +33,20 @@ class PlayFrames:
     def __len__(self) -> int:
         return int(self.offsets[-1])
 
-    def episodes(self) -> tuple[np.ndarray, np.ndarray]:
-        """Returns (starts, ends) of every episode, in global indices, ends exclusive."""
-        starts, ends = zip(*(d.episodes() for d in self.datasets), strict=True)
-        shift = self.offsets[:-1]
-        return (
-            np.concatenate([s + o for s, o in zip(starts, shift, strict=True)]),
-            np.concatenate([e + o for e, o in zip(ends, shift, strict=True)]),
+    def index(self) -> PlayIndex:
+        """Returns every episode in global indices; the task of an episode is its game's number."""
+        starts, ends, task = [], [], []
+        for g, (d, offset) in enumerate(zip(self.datasets, self.offsets, strict=False)):
+            s, e = d.episodes()
+            starts.append(s + offset)
+            ends.append(e + offset)
+            task.append(np.full(len(s), g, dtype=np.int64))
+        return PlayIndex(
+            starts=np.concatenate(starts),
+            ends=np.concatenate(ends),
+            task=np.concatenate(task),
+            reward=np.concatenate([d.column("reward") for d in self.datasets]).astype(np.float32),
+            terminal=np.concatenate([d.column("terminal") for d in self.datasets]).astype(bool),
         )
 
     def stacked(self, indices: np.ndarray, k: int) -> np.ndarray:
@@ -59,16 +67,18 @@ class PlayFrames:
         return h.hexdigest()
 
 
-class TripletBatches(Dataset):
-    """Item i is a whole batch of triplet frames, a pure function of (seed, i).
+class SampledBatches(Dataset):
+    """Item i is a whole batch drawn by the sampler, a pure function of (seed, i).
 
     That makes a run reproducible whatever the number of workers, and lets a resumed run
-    continue with exactly the batches it would have seen.
+    continue with exactly the batches it would have seen. Index arrays under the sampler's
+    ``frame_keys`` become uint8 frame stacks (B, frame_stack, H, W); any other entry (labels,
+    rewards) becomes a tensor as it is.
 
     Args:
         frames: the frame source.
-        sampler: draws triplet indices with ``sample(rng, n)``.
-        batch_size: triplets per batch.
+        sampler: draws index arrays with ``sample(rng, n)``.
+        batch_size: samples per batch.
         frame_stack: frames per observation (channels of the encoder input).
         seed: base seed.
     """
@@ -80,11 +90,15 @@ class TripletBatches(Dataset):
         self.batch_size, self.frame_stack, self.seed = batch_size, frame_stack, seed
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        """Returns batch ``i``: uint8 tensors (B, frame_stack, H, W) under each triplet key."""
-        rng = np.random.default_rng([self.seed, i])
-        idx: TripletIndices = self.sampler.sample(rng, self.batch_size)
+        """Returns batch ``i``."""
+        drawn = self.sampler.sample(np.random.default_rng([self.seed, i]), self.batch_size)
         k = self.frame_stack
-        return {key: torch.from_numpy(self.frames.stacked(v, k)) for key, v in idx.items()}
+        return {
+            key: torch.from_numpy(
+                self.frames.stacked(v, k) if key in self.sampler.frame_keys else np.asarray(v)
+            )
+            for key, v in drawn.items()
+        }
 
 
 class EpochBatches(Sampler[int]):
@@ -110,14 +124,14 @@ class EpochBatches(Sampler[int]):
 
 
 class AtariPlayDataModule(L.LightningDataModule):
-    """Triplet batches over recorded play data of ``games`` (``root/<Game>`` each).
+    """Sampled batches over recorded play data of ``games`` (``root/<Game>`` each).
 
     Episodes are split into train and validation by a seeded draw per game.
 
     Args:
         root: directory holding one dataset per game.
         games: game names, e.g. ``["DemonAttack", "SpaceInvaders"]``.
-        sampler: builds the index sampler from ``starts=`` and ``ends=`` episode bounds.
+        sampler: builds the index sampler from a split's :class:`PlayIndex`.
         frame_stack: frames per observation.
         batch_size: triplets per batch.
         val_fraction: share of each game's episodes held out for validation.
@@ -166,38 +180,36 @@ class AtariPlayDataModule(L.LightningDataModule):
             self.frames = PlayFrames(datasets)
         return self.frames
 
-    def split(self) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
-        """Returns ((train starts, ends), (val starts, ends)) in global indices."""
-        frames = self.prepare()
-        starts, ends = frames.episodes()
-        game = np.searchsorted(frames.offsets, starts, side="right") - 1
+    def split(self) -> tuple[PlayIndex, PlayIndex]:
+        """Returns the (train, val) indices: each game's episodes drawn apart by the seed."""
+        index = self.prepare().index()
         rng = np.random.default_rng([self.seed, 0x5EED])
-        val = np.zeros(len(starts), dtype=bool)
+        val = np.zeros(len(index.starts), dtype=bool)
         for g in range(len(self.games)):
-            eps = np.flatnonzero(game == g)
-            n_val = int(round(self.val_fraction * len(eps)))
+            eps = np.flatnonzero(index.task == g)
             if len(eps) > 1 and self.val_fraction > 0:
-                n_val = min(max(n_val, 1), len(eps) - 1)
+                n_val = min(max(int(round(self.val_fraction * len(eps))), 1), len(eps) - 1)
                 val[rng.choice(eps, size=n_val, replace=False)] = True
-        return (starts[~val], ends[~val]), (starts[val], ends[val])
+        return tuple(
+            replace(index, starts=index.starts[m], ends=index.ends[m], task=index.task[m])
+            for m in (~val, val)
+        )
 
     def setup(self, stage: str | None = None) -> None:
         frames = self.prepare()
-        (ts, te), (vs, ve) = self.split()
-        n_train = int((te - ts).sum())
+        train, val = self.split()
+        n_train = int((train.ends - train.starts).sum())
         common = dict(batch_size=self.batch_size, frame_stack=self.frame_stack)
-        self.train_set = TripletBatches(
-            frames, self.make_sampler(starts=ts, ends=te), seed=self.seed, **common
-        )
+        self.train_set = SampledBatches(frames, self.make_sampler(train), seed=self.seed, **common)
         per_epoch = self.batches_per_epoch or max(1, n_train // self.batch_size)
         self.train_order = EpochBatches(per_epoch)
         self.val_set = None
-        if len(vs):
-            self.val_set = TripletBatches(
-                frames, self.make_sampler(starts=vs, ends=ve), seed=self.seed + 1, **common
+        if len(val.starts):
+            self.val_set = SampledBatches(
+                frames, self.make_sampler(val), seed=self.seed + 1, **common
             )
 
-    def _loader(self, dataset: TripletBatches, order: Sampler[int]) -> DataLoader:
+    def _loader(self, dataset: SampledBatches, order: Sampler[int]) -> DataLoader:
         return DataLoader(dataset, batch_size=None, sampler=order, num_workers=self.num_workers)
 
     def train_dataloader(self) -> DataLoader:

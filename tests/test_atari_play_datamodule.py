@@ -16,8 +16,8 @@ def two_games(tmp_path):
 
 
 def make_dm(root, **kw):
-    def sampler(starts, ends):
-        return TCNSampler(starts, ends, pos_distance=3)
+    def sampler(index):
+        return TCNSampler(index, pos_distance=3)
 
     args = dict(frame_stack=2, batch_size=16, val_fraction=0.25, num_workers=0, seed=3)
     args.update(kw)
@@ -26,15 +26,17 @@ def make_dm(root, **kw):
 
 def test_split_is_by_episode_disjoint_and_covers_both_games(two_games):
     dm = make_dm(two_games)
-    (ts, te), (vs, ve) = dm.split()
-    train = {(int(s), int(e)) for s, e in zip(ts, te, strict=True)}
-    val = {(int(s), int(e)) for s, e in zip(vs, ve, strict=True)}
+    tr, va = dm.split()
+    train = {(int(s), int(e)) for s, e in zip(tr.starts, tr.ends, strict=True)}
+    val = {(int(s), int(e)) for s, e in zip(va.starts, va.ends, strict=True)}
     assert not train & val and len(train | val) == 7
     offsets = dm.prepare().offsets
     # Each game keeps at least one episode on each side.
     for lo, hi in zip(offsets[:-1], offsets[1:], strict=True):
         assert any(lo <= s < hi for s, _ in val) and any(lo <= s < hi for s, _ in train)
-    assert make_dm(two_games).split()[1][0].tolist() == vs.tolist()
+    assert make_dm(two_games).split()[1].starts.tolist() == va.starts.tolist()
+    # Tasks follow the games.
+    assert set(va.task.tolist()) == {0, 1} and (tr.task == (tr.starts >= offsets[1])).all()
 
 
 def test_batches_hold_the_sampled_frames(two_games):

@@ -38,7 +38,10 @@ def test_every_objective_builds_sampler_and_criterion(compose_cfg, name):
     import numpy as np
 
     cfg = compose_cfg("pretrain", [f"objective={name}"])
-    sampler = instantiate(cfg.objective.sampler)(starts=np.array([0]), ends=np.array([40]))
+    from navlab.samplers import PlayIndex
+
+    index = PlayIndex.from_episodes([0, 40], [40, 100], reward=np.arange(100) % 7 == 0)
+    sampler = instantiate(cfg.objective.sampler)(index)
     batch = sampler.sample(np.random.default_rng(0), 4)
     criterion = instantiate(cfg.objective.criterion)
     z = {k: torch.randn(4, 8) for k in batch}

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from navlab.samplers import TCNSampler
+from navlab.samplers import PlayIndex, TCNSampler
 
 STARTS = np.array([0, 3, 50, 64])
 ENDS = np.array([3, 50, 51, 200])  # lengths 3, 47, 1 (unusable), 136
@@ -12,7 +12,7 @@ def _episode_of(idx):
 
 
 def test_triplets_stay_in_one_episode_and_order_by_distance():
-    s = TCNSampler(STARTS, ENDS, pos_distance=5)
+    s = TCNSampler(PlayIndex.from_episodes(STARTS, ENDS), pos_distance=5)
     t = s.sample(np.random.default_rng(0), 20_000)
     a, p, n = t["anchor"], t["positive"], t["negative"]
     ep = _episode_of(a)
@@ -29,20 +29,20 @@ def test_triplets_stay_in_one_episode_and_order_by_distance():
 
 
 def test_three_frame_episode_gives_the_only_possible_triplet():
-    s = TCNSampler(np.array([10]), np.array([13]), pos_distance=12)
+    s = TCNSampler(PlayIndex.from_episodes(np.array([10]), np.array([13])), pos_distance=12)
     t = s.sample(np.random.default_rng(1), 500)
     triplets = set(zip(t["anchor"], t["positive"], t["negative"], strict=True))
     assert triplets == {(10, 11, 12), (12, 11, 10)}
 
 
 def test_negatives_reach_the_episode_end():
-    s = TCNSampler(np.array([0]), np.array([100]), pos_distance=2)
+    s = TCNSampler(PlayIndex.from_episodes(np.array([0]), np.array([100])), pos_distance=2)
     t = s.sample(np.random.default_rng(2), 50_000)
     assert t["negative"].max() == 99 and t["negative"].min() == 0
 
 
 def test_same_seed_same_triplets_other_seed_others():
-    s = TCNSampler(STARTS, ENDS)
+    s = TCNSampler(PlayIndex.from_episodes(STARTS, ENDS))
     a = s.sample(np.random.default_rng(7), 64)
     b = s.sample(np.random.default_rng(7), 64)
     c = s.sample(np.random.default_rng(8), 64)
@@ -52,6 +52,6 @@ def test_same_seed_same_triplets_other_seed_others():
 
 def test_rejects_data_without_usable_episode():
     with pytest.raises(ValueError, match="3 frames"):
-        TCNSampler(np.array([0, 2]), np.array([2, 4]))
+        TCNSampler(PlayIndex.from_episodes(np.array([0, 2]), np.array([2, 4])))
     with pytest.raises(ValueError, match="pos_distance"):
-        TCNSampler(STARTS, ENDS, pos_distance=0)
+        TCNSampler(PlayIndex.from_episodes(STARTS, ENDS), pos_distance=0)

@@ -6,6 +6,8 @@ from typing import TypedDict
 
 import numpy as np
 
+from navlab.samplers.index import PlayIndex
+
 
 class TripletIndices(TypedDict):
     """Global frame indices of one batch of triplets, each of shape (n,)."""
@@ -23,16 +25,16 @@ class TCNSampler:
     episode. Anchors are drawn uniformly over the frames that leave room for such a triplet.
 
     Args:
-        starts: (E,) first frame index of each episode.
-        ends: (E,) one past the last frame index of each episode.
+        index: the episodes to draw from.
         pos_distance: largest anchor-positive distance in frames (upstream used up to 12).
     """
 
-    def __init__(self, starts: np.ndarray, ends: np.ndarray, *, pos_distance: int = 12) -> None:
+    frame_keys = ("anchor", "positive", "negative")
+
+    def __init__(self, index: PlayIndex, *, pos_distance: int = 12) -> None:
         if pos_distance < 1:
             raise ValueError(f"objective.sampler.pos_distance: expected >= 1, got {pos_distance}")
-        starts = np.asarray(starts, dtype=np.int64)
-        ends = np.asarray(ends, dtype=np.int64)
+        starts, ends = index.starts, index.ends
         # A triplet needs the anchor plus two frames on one side: episodes of length >= 3.
         keep = ends - starts >= 3
         if not keep.any():
