@@ -166,6 +166,7 @@ class AtariPlayDataModule(L.LightningDataModule):
         self.num_workers, self.seed = num_workers, seed
         self.batches_per_epoch, self.val_batches = batches_per_epoch, val_batches
         self.frames: PlayFrames | None = None
+        self.train_set: SampledBatches | None = None
 
     def prepare(self) -> PlayFrames:
         """Opens (once) and returns the frame source; errors name a missing or bad dataset."""
@@ -196,6 +197,8 @@ class AtariPlayDataModule(L.LightningDataModule):
         )
 
     def setup(self, stage: str | None = None) -> None:
+        if self.train_set is not None:
+            return
         frames = self.prepare()
         train, val = self.split()
         n_train = int((train.ends - train.starts).sum())

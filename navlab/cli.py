@@ -51,70 +51,93 @@ def _setup(threads: int | None) -> None:
     logging.getLogger("lightning").handlers.clear()
 
 
+def _pretrain_run_dir(cfg: DictConfig) -> tuple[Path, bool]:
+    """Returns (run directory, whether it resumes); a resumed run goes on in its own directory."""
+    from navlab.tracking import find_resume_dir
+    from navlab.tracking.runs import LAST_CHECKPOINT
+
+    run_dir = Path(cfg.paths.output_dir)
+    resume_dir = find_resume_dir(cfg.resume, run_dir.parent)
+    if resume_dir is not None:
+        OmegaConf.update(cfg, "paths.output_dir", str(resume_dir))
+        log.info("resuming %s", resume_dir)
+        return resume_dir, True
+    if (run_dir / LAST_CHECKPOINT).exists():
+        raise FileExistsError(
+            f"{run_dir} already holds a run: continue it with resume={run_dir} "
+            "or write elsewhere (hydra.run.dir=...)"
+        )
+    return run_dir, False
+
+
+def _fit(cfg: DictConfig, module, datamodule, run_dir: Path, resume: bool) -> dict:
+    """Trains ``module`` and leaves ``checkpoints/last.ckpt``; returns the derived run sizes."""
+    from hydra.utils import instantiate
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    from navlab.pretrain.checkpointing import AtomicCheckpointIO
+    from navlab.pretrain.schedule import training_length
+    from navlab.tracking.runs import LAST_CHECKPOINT
+
+    datamodule.setup("fit")
+    per_epoch = len(datamodule.train_order)
+    epochs, steps = training_length(cfg.trainer.max_epochs, cfg.trainer.max_steps, per_epoch)
+    sizes = {
+        "batch_size": datamodule.batch_size,
+        "batches_per_epoch": per_epoch,
+        "max_epochs": epochs,
+        "max_steps": steps,
+    }
+    log.info("derived sizes: %s", sizes)
+    last = run_dir / LAST_CHECKPOINT
+    trainer = instantiate(
+        cfg.trainer,
+        max_epochs=epochs,
+        max_steps=steps,
+        default_root_dir=str(run_dir),
+        plugins=[AtomicCheckpointIO()],
+        logger=[instantiate(node) for node in cfg.logger.values()],
+        callbacks=[
+            ModelCheckpoint(
+                dirpath=last.parent,
+                save_last=True,
+                save_top_k=0,
+                every_n_train_steps=cfg.checkpoint.every_n_train_steps,
+            )
+        ],
+    )
+    trainer.fit(
+        module, datamodule=datamodule, ckpt_path=last if resume else None, weights_only=True
+    )
+    trainer.save_checkpoint(last, weights_only=False)
+    return sizes
+
+
 @hydra.main(version_base="1.3", config_path=CONF, config_name="pretrain")
 @_reports_errors
 def pretrain(cfg: DictConfig) -> None:
     """``navlab-pretrain``: train an encoder with one objective and write ``encoder.pt``."""
     import lightning as L
     from hydra.utils import instantiate
-    from lightning.pytorch.callbacks import ModelCheckpoint
 
     from navlab.encoders import save_encoder
     from navlab.pretrain import EncoderPretrainModule, check_artifact
-    from navlab.pretrain.checkpointing import AtomicCheckpointIO
-    from navlab.tracking import find_resume_dir, write_run_manifest
-    from navlab.tracking.runs import LAST_CHECKPOINT
+    from navlab.tracking import write_run_manifest
 
     _setup(cfg.threads)
-    run_dir = Path(cfg.paths.output_dir)
-    resume_dir = find_resume_dir(cfg.resume, run_dir.parent)
-    if resume_dir is None and (run_dir / LAST_CHECKPOINT).exists():
-        raise FileExistsError(
-            f"{run_dir} already holds a run: continue it with resume={run_dir} "
-            "or write elsewhere (hydra.run.dir=...)"
-        )
-    if resume_dir is not None:
-        # Everything the resumed run writes goes on in its own directory.
-        run_dir = resume_dir
-        OmegaConf.update(cfg, "paths.output_dir", str(run_dir))
-        log.info("resuming %s", run_dir)
+    run_dir, resume = _pretrain_run_dir(cfg)
     L.seed_everything(cfg.seed, workers=True)
-    encoder = instantiate(cfg.encoder)
-    datamodule = None
-    dataset_hash = None
-    if cfg.objective.train:
-        datamodule = instantiate(cfg.data.datamodule)
-        dataset_hash = datamodule.prepare().content_hash
     module = EncoderPretrainModule(
-        encoder,
+        instantiate(cfg.encoder),
         instantiate(cfg.objective.criterion),
         instantiate(cfg.optimizer),
         lr_final_factor=cfg.lr_final_factor,
     )
-    ckpt_dir = (run_dir / LAST_CHECKPOINT).parent
-    if datamodule is not None:
-        trainer = instantiate(
-            cfg.trainer,
-            default_root_dir=str(run_dir),
-            plugins=[AtomicCheckpointIO()],
-            logger=[instantiate(node) for node in cfg.logger.values()],
-            callbacks=[
-                ModelCheckpoint(
-                    dirpath=ckpt_dir,
-                    save_last=True,
-                    save_top_k=0,
-                    every_n_train_steps=cfg.checkpoint.every_n_train_steps,
-                )
-            ],
-        )
-        last = run_dir / LAST_CHECKPOINT
-        trainer.fit(
-            module,
-            datamodule=datamodule,
-            ckpt_path=last if resume_dir else None,
-            weights_only=True,
-        )
-        trainer.save_checkpoint(last, weights_only=False)
+    dataset_hash, sizes = None, {}
+    if cfg.objective.train:
+        datamodule = instantiate(cfg.data.datamodule)
+        dataset_hash = datamodule.prepare().content_hash
+        sizes = _fit(cfg, module, datamodule, run_dir, resume)
     artifact = save_encoder(
         run_dir / "encoder.pt",
         module.encoder,
@@ -125,14 +148,13 @@ def pretrain(cfg: DictConfig) -> None:
     diff = check_artifact(
         module.encoder, artifact, in_channels=cfg.encoder.in_channels, seed=cfg.seed
     )
-    resolved = OmegaConf.to_container(cfg, resolve=True)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
     write_run_manifest(
         run_dir,
         task="pretrain",
-        config=resolved,
+        config=OmegaConf.to_container(cfg, resolve=True),
         inputs={"dataset": dataset_hash} if dataset_hash else {},
-        outputs={"encoder": str(artifact), "reload_max_abs_diff": diff},
+        outputs={"encoder": str(artifact), "reload_max_abs_diff": diff, **sizes},
     )
     print(f"encoder: {artifact} (reloaded with load_encoder: max |embedding diff| = {diff:g})")
     print(f"logs:    {run_dir}")

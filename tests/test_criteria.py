@@ -46,3 +46,29 @@ def test_every_loss_has_gradients(loss):
 def test_unknown_loss_names_the_key():
     with pytest.raises(ValueError, match="objective.criterion.loss"):
         TripletCriterion("hinge")
+
+
+def test_groups_make_anchors_of_one_value_group_one_class():
+    e = torch.tensor([[0.0, 0.0], [10.0, 0.0]])
+    far = torch.tensor([[0.0, 50.0], [0.0, -50.0]])
+    crit = TripletCriterion("contrastive")
+    # Each triplet its own class: the two far-apart anchors are a satisfied negative pair.
+    assert crit.score(e, e.clone(), far).item() == 0.0
+    # One value group: the anchors 10 apart are now a positive pair and cost their distance.
+    grouped = crit.score(e, e.clone(), far, group=torch.tensor([0, 0]))
+    assert grouped.item() == pytest.approx(10.0)
+
+
+def test_vip_criterion_is_the_vip_loss_of_the_four_embeddings():
+    from navlab.encoders import NatureCNN
+    from navlab.objectives import vip_loss
+    from navlab.pretrain import VIPCriterion
+
+    torch.manual_seed(0)
+    encoder = NatureCNN(in_channels=1, embedding_dim=8)
+    keys = ("start", "t", "t1", "goal")
+    batch = {k: torch.randint(0, 256, (3, 1, 84, 84), dtype=torch.uint8) for k in keys}
+    batch["reward"] = torch.tensor([-1.0, -1.0, 0.0])
+    got = VIPCriterion(gamma=0.9)(encoder, batch)["loss"]
+    z = [encoder(batch[k].float() / 255) for k in keys]
+    torch.testing.assert_close(got, vip_loss(*z, gamma=0.9, reward=batch["reward"]))

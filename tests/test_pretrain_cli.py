@@ -151,3 +151,14 @@ def test_a_new_run_never_overwrites_an_old_one(data_dir, tmp_path):
     out = pretrain(data_dir, run, "trainer.max_steps=2", "seed=1")
     _one_line_error(out, "already holds a run", "resume=")
     assert (run / "encoder.pt").read_bytes() == before
+
+
+def test_fractional_epoch_stops_after_that_share_of_the_batches(data_dir, tmp_path):
+    import math
+
+    run = tmp_path / "run"
+    out = pretrain(data_dir, run, "trainer.max_epochs=0.1")
+    assert out.returncode == 0, out.stderr[-2000:]
+    outputs = json.loads((run / "manifest.json").read_text())["outputs"]
+    assert outputs["max_steps"] == math.ceil(0.1 * outputs["batches_per_epoch"]) > 1
+    assert len(metric_rows(run)) == outputs["max_steps"]

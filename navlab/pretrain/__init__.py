@@ -1,6 +1,6 @@
 """LightningModules for pretraining encoders."""
 
-from navlab.pretrain.criteria import ReconstructionCriterion, TripletCriterion
+from navlab.pretrain.criteria import ReconstructionCriterion, TripletCriterion, VIPCriterion
 from navlab.pretrain.encoder_module import EncoderPretrainModule
 from navlab.pretrain.verify import check_artifact
 
@@ -8,5 +8,6 @@ __all__ = [
     "EncoderPretrainModule",
     "ReconstructionCriterion",
     "TripletCriterion",
+    "VIPCriterion",
     "check_artifact",
 ]

@@ -15,6 +15,17 @@ LOSSES = ("triplet", "contrastive", "infonce", "snn")
 TRIPLET_KEYS = ("anchor", "positive", "negative")
 
 
+def _embed(
+    encoder: nn.Module, batch: dict[str, torch.Tensor], keys: tuple[str, ...]
+) -> tuple[torch.Tensor, ...]:
+    """Embeds the uint8 frames (B, C, H, W) under ``keys`` in one forward pass.
+
+    One pass keeps batch-norm statistics shared across the keys and beats one call per key.
+    """
+    frames = torch.cat([batch[k] for k in keys])
+    return encoder(to_float_image(frames)).chunk(len(keys))
+
+
 class TripletCriterion(nn.Module):
     """Scores (anchor, positive, negative) embeddings with a selectable metric loss.
 
@@ -52,14 +63,22 @@ class TripletCriterion(nn.Module):
         self, encoder: nn.Module, batch: dict[str, torch.Tensor]
     ) -> dict[str, torch.Tensor]:
         """Scores ``batch[k]``: (B, C, H, W) uint8 frames under each of the triplet keys."""
-        # One forward over all three keeps batch-norm statistics shared and beats three calls.
-        frames = torch.cat([batch[k] for k in TRIPLET_KEYS])
-        return {"loss": self.score(*encoder(to_float_image(frames)).chunk(3))}
+        z = _embed(encoder, batch, TRIPLET_KEYS)
+        return {"loss": self.score(*z, group=batch.get("group"))}
 
     def score(
-        self, anchor: torch.Tensor, positive: torch.Tensor, negative: torch.Tensor
+        self,
+        anchor: torch.Tensor,
+        positive: torch.Tensor,
+        negative: torch.Tensor,
+        *,
+        group: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Returns the scalar loss of embeddings of shape (B, D) each."""
+        """Returns the scalar loss of embeddings of shape (B, D) each.
+
+        ``group`` (B,) labels the triplets whose anchors and positives form one class for the
+        label-based losses (VEP's value groups); by default each triplet is its own class.
+        """
         if self.loss == "triplet":
             return objectives.triplet_loss(
                 anchor, positive, negative, margin=self.margin, distance=self.distance
@@ -69,9 +88,11 @@ class TripletCriterion(nn.Module):
                 anchor, positive, negative, temperature=self.temperature
             )
         b = anchor.shape[0]
-        ids = torch.arange(b, device=anchor.device)
+        ids = torch.arange(b, device=anchor.device) if group is None else group.to(anchor.device)
+        # Negatives get labels of their own, above every group id.
+        own = ids.max() + 1 + torch.arange(b, device=anchor.device)
         embeddings = torch.cat([anchor, positive, negative])
-        labels = torch.cat([ids, ids, ids + b])
+        labels = torch.cat([ids, ids, own])
         if self.loss == "contrastive":
             return objectives.contrastive_loss(
                 embeddings, labels, pos_margin=self.pos_margin, neg_margin=self.neg_margin
@@ -79,6 +100,35 @@ class TripletCriterion(nn.Module):
         return objectives.soft_nearest_neighbor_loss(
             embeddings, labels, temperature=self.temperature
         )
+
+
+class VIPCriterion(nn.Module):
+    """Value-Implicit Pretraining (Ma et al. 2023) on (start, t, t1, goal) frames.
+
+    Args:
+        gamma: discount of the implicit value function.
+        eps: the stabiliser inside the log of the VIP loss.
+    """
+
+    frame_keys = ("start", "t", "t1", "goal")
+
+    def __init__(self, *, gamma: float = 0.98, eps: float = 1e-8) -> None:
+        super().__init__()
+        self.gamma, self.eps = gamma, eps
+
+    def forward(
+        self, encoder: nn.Module, batch: dict[str, torch.Tensor]
+    ) -> dict[str, torch.Tensor]:
+        """Scores frames (B, C, H, W) uint8 under each frame key, with ``batch["reward"]`` (B,)."""
+        z = _embed(encoder, batch, self.frame_keys)
+        reward = batch.get("reward")
+        loss = objectives.vip_loss(
+            *z,
+            gamma=self.gamma,
+            eps=self.eps,
+            reward=None if reward is None else reward.to(z[0].dtype),
+        )
+        return {"loss": loss}
 
 
 class ReconstructionCriterion(nn.Module):
