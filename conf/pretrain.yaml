@@ -3,6 +3,7 @@
 defaults:
   - encoder: nature_cnn
   - objective: tcn
+  - loss: null   # loss=triplet|contrastive|infonce|snn swaps the metric objectives' loss
   - data: atari_play
   - trainer: cpu
   - logger: csv
@@ -34,3 +35,11 @@ lr_final_factor: 0.0
 checkpoint:
   every_n_train_steps: 200
 threads: null  # torch threads; null = every core
+# After training: a linear probe from the frozen embedding to the return, per game, fitted on the
+# training episodes and scored (R^2) on the held-out validation episodes; PCA plots beside it.
+probe:
+  enabled: true
+  max_frames: 2000
+  gamma: 0.95
+  truncate: true
+  truncate_gap: 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import logging
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -16,6 +17,7 @@ from navlab.samplers import PlayIndex
 from navlab.storage import FrameDataset
 
 SamplerFactory = Callable[..., object]
+log = logging.getLogger(__name__)
 
 
 class PlayFrames:
@@ -46,7 +48,10 @@ class PlayFrames:
             ends=np.concatenate(ends),
             task=np.concatenate(task),
             reward=np.concatenate([d.column("reward") for d in self.datasets]).astype(np.float32),
-            terminal=np.concatenate([d.column("terminal") for d in self.datasets]).astype(bool),
+            # A truncated episode ends its returns as a terminal one does.
+            terminal=np.concatenate(
+                [d.column("terminal") | d.column("truncated") for d in self.datasets]
+            ),
         )
 
     def stacked(self, indices: np.ndarray, k: int) -> np.ndarray:
@@ -208,9 +213,13 @@ class AtariPlayDataModule(L.LightningDataModule):
         self.train_order = EpochBatches(per_epoch)
         self.val_set = None
         if len(val.starts):
-            self.val_set = SampledBatches(
-                frames, self.make_sampler(val), seed=self.seed + 1, **common
-            )
+            try:
+                sampler = self.make_sampler(val)
+            except ValueError as err:
+                # A small split of sparse-reward play can hold nothing a value sampler can use.
+                log.warning("no validation batches: %s", err)
+            else:
+                self.val_set = SampledBatches(frames, sampler, seed=self.seed + 1, **common)
 
     def _loader(self, dataset: SampledBatches, order: Sampler[int]) -> DataLoader:
         return DataLoader(dataset, batch_size=None, sampler=order, num_workers=self.num_workers)

@@ -113,6 +113,39 @@ def _fit(cfg: DictConfig, module, datamodule, run_dir: Path, resume: bool) -> di
     return sizes
 
 
+def _probe(cfg: DictConfig, artifact: Path, datamodule, run_dir: Path) -> dict:
+    """Value probe of the written encoder on the held-out episodes of each game; prints a table."""
+    from navlab.encoders import load_encoder
+    from navlab.probes import probe_play
+
+    train, held_out = datamodule.split()
+    p = cfg.probe
+    results = probe_play(
+        load_encoder(artifact),
+        datamodule.prepare(),
+        train,
+        held_out,
+        task_names=list(datamodule.games),
+        frame_stack=datamodule.frame_stack,
+        max_frames=p.max_frames,
+        seed=cfg.seed,
+        plot_dir=run_dir,
+        gamma=p.gamma,
+        truncate=p.truncate,
+        truncate_gap=p.truncate_gap,
+    )
+    for game in datamodule.games:
+        r = results.get(game)
+        if r is None:
+            print(f"value probe {game}: skipped (too few rewarded frames on a side)")
+        else:
+            print(
+                f"value probe {game}: held-out R^2 {r['r2']:.4f} "
+                f"({r['fit_frames']} fit / {r['test_frames']} held-out frames)"
+            )
+    return results
+
+
 @hydra.main(version_base="1.3", config_path=CONF, config_name="pretrain")
 @_reports_errors
 def pretrain(cfg: DictConfig) -> None:
@@ -133,10 +166,11 @@ def pretrain(cfg: DictConfig) -> None:
         instantiate(cfg.optimizer),
         lr_final_factor=cfg.lr_final_factor,
     )
-    dataset_hash, sizes = None, {}
-    if cfg.objective.train:
+    dataset_hash, sizes, probe = None, {}, {}
+    if cfg.objective.train or cfg.probe.enabled:
         datamodule = instantiate(cfg.data.datamodule)
         dataset_hash = datamodule.prepare().content_hash
+    if cfg.objective.train:
         sizes = _fit(cfg, module, datamodule, run_dir, resume)
     artifact = save_encoder(
         run_dir / "encoder.pt",
@@ -148,13 +182,15 @@ def pretrain(cfg: DictConfig) -> None:
     diff = check_artifact(
         module.encoder, artifact, in_channels=cfg.encoder.in_channels, seed=cfg.seed
     )
+    if cfg.probe.enabled:
+        probe = _probe(cfg, artifact, datamodule, run_dir)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
     write_run_manifest(
         run_dir,
         task="pretrain",
         config=OmegaConf.to_container(cfg, resolve=True),
         inputs={"dataset": dataset_hash} if dataset_hash else {},
-        outputs={"encoder": str(artifact), "reload_max_abs_diff": diff, **sizes},
+        outputs={"encoder": str(artifact), "reload_max_abs_diff": diff, **sizes, "probe": probe},
     )
     print(f"encoder: {artifact} (reloaded with load_encoder: max |embedding diff| = {diff:g})")
     print(f"logs:    {run_dir}")

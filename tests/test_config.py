@@ -5,7 +5,7 @@ from hydra.errors import ConfigCompositionException
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-GROUPS = ["encoder", "objective", "data", "trainer", "logger", "experiment"]
+GROUPS = ["encoder", "objective", "loss", "data", "trainer", "logger", "experiment"]
 
 
 def test_every_group_has_options():
@@ -34,19 +34,27 @@ def test_every_encoder_instantiates_with_data_channels(compose_cfg, name):
 
 
 @pytest.mark.parametrize("name", group_options("objective"))
-def test_every_objective_builds_sampler_and_criterion(compose_cfg, name):
+def test_every_objective_scores_a_batch_its_sampler_draws(compose_cfg, name):
     import numpy as np
 
-    cfg = compose_cfg("pretrain", [f"objective={name}"])
+    from navlab.encoders import NatureCNN
     from navlab.samplers import PlayIndex
 
-    index = PlayIndex.from_episodes([0, 40], [40, 100], reward=np.arange(100) % 7 == 0)
+    cfg = compose_cfg("pretrain", [f"objective={name}"])
+    reward = (np.arange(200) % 9 == 0).astype(np.float32)
+    index = PlayIndex.from_episodes([0, 60, 120], [60, 120, 200], task=[0, 1, 1], reward=reward)
     sampler = instantiate(cfg.objective.sampler)(index)
-    batch = sampler.sample(np.random.default_rng(0), 4)
-    criterion = instantiate(cfg.objective.criterion)
-    z = {k: torch.randn(4, 8) for k in batch}
-    assert set(z) == {"anchor", "positive", "negative"}
-    assert torch.isfinite(criterion.score(z["anchor"], z["positive"], z["negative"]))
+    drawn = sampler.sample(np.random.default_rng(0), 4)
+    assert set(sampler.frame_keys) <= set(drawn)
+    g = torch.Generator().manual_seed(0)
+    batch = {
+        k: torch.randint(0, 256, (4, 1, 84, 84), generator=g, dtype=torch.uint8)
+        if k in sampler.frame_keys
+        else torch.from_numpy(np.asarray(v))
+        for k, v in drawn.items()
+    }
+    terms = instantiate(cfg.objective.criterion)(NatureCNN(in_channels=1, embedding_dim=8), batch)
+    assert torch.isfinite(terms["loss"])
 
 
 @pytest.mark.parametrize("name", group_options("data"))
@@ -88,3 +96,13 @@ def test_run_and_sweep_dirs_follow_the_layout():
 def test_unknown_option_is_rejected(compose_cfg):
     with pytest.raises(ConfigCompositionException, match="objective"):
         compose_cfg("pretrain", ["objective=no_such_objective"])
+
+
+@pytest.mark.parametrize("name", group_options("loss"))
+@pytest.mark.parametrize("objective", ["tcn", "vep", "som", "tcn_plus"])
+def test_every_loss_applies_to_the_metric_objectives(compose_cfg, name, objective):
+    cfg = compose_cfg("pretrain", [f"objective={objective}", f"loss={name}"])
+    criterion = instantiate(cfg.objective.criterion)
+    assert criterion.loss == name
+    z = torch.randn(3, 4, 8)
+    assert torch.isfinite(criterion.score(*z, group=torch.tensor([0, 0, 1, 1])))

@@ -1,6 +1,7 @@
-"""Atari (ALE) games: the thesis's game split and a play-data recorder."""
+"""Atari (ALE) games: the thesis's game split, a play-data recorder and a DQN-Replay importer."""
 
 from navlab.envs.atari.agents import AGENTS, RandomAgent, StickyFireAgent
+from navlab.envs.atari.dqn_replay import import_dqn_replay
 from navlab.envs.atari.games import ATARI_TEST_GAMES, ATARI_TRAIN_GAMES, rom_id
 from navlab.envs.atari.record import COLUMNS, FRAME_SHAPE, PREPROCESSING, record_play
 
@@ -13,6 +14,7 @@ __all__ = [
     "PREPROCESSING",
     "RandomAgent",
     "StickyFireAgent",
+    "import_dqn_replay",
     "record_play",
     "rom_id",
 ]

@@ -1,0 +1,109 @@
+"""The value probe over play data: does a frozen encoder's embedding hold the return?"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from torch import nn
+
+from navlab.probes.embedding_plot import plot_embedding_pca
+from navlab.probes.value_probe import embed_frames, value_probe
+from navlab.samplers import PlayIndex, episode_frames
+from navlab.samplers.returns import index_returns
+
+
+class FrameSource(Protocol):
+    def stacked(self, indices: np.ndarray, k: int) -> np.ndarray: ...
+
+
+def _valued_frames(index: PlayIndex, returns: np.ndarray, task: int) -> np.ndarray:
+    """Frames of ``task``'s episodes in ``index`` with a non-zero return (Algorithm 1, line 3)."""
+    mine = index.task == task
+    frames = episode_frames(index.starts[mine], index.ends[mine])
+    return frames[returns[frames] > 0]
+
+
+RIDGES = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
+
+
+def _choose_ridge(x: np.ndarray, y: np.ndarray, ridges: Sequence[float]) -> float:
+    """The ridge penalty whose probe, fitted on the first 4/5 of (x, y), scores best on the rest."""
+    cut = (4 * len(y)) // 5
+    if cut < 2 or np.ptp(y[cut:]) == 0:
+        return float(max(ridges))
+    scores = [value_probe(x[:cut], y[:cut], x[cut:], y[cut:], ridge=r)["r2"] for r in ridges]
+    return float(ridges[int(np.argmax(scores))])
+
+
+def probe_play(
+    encoder: nn.Module,
+    frames: FrameSource,
+    train: PlayIndex,
+    held_out: PlayIndex,
+    *,
+    task_names: Sequence[str],
+    frame_stack: int = 1,
+    max_frames: int = 2000,
+    seed: int = 0,
+    plot_dir: str | Path | None = None,
+    ridges: Sequence[float] = RIDGES,
+    **returns: Any,
+) -> dict[str, dict[str, float]]:
+    """Fits a linear value probe per task on ``train`` episodes, scores it on ``held_out`` ones.
+
+    Targets are the Monte Carlo returns of :func:`navlab.samplers.returns.index_returns`;
+    frames whose return is 0 are left out, as VEP leaves them out of training.
+
+    Args:
+        encoder: the frozen encoder.
+        frames: the frame source the indices point into.
+        train: episodes to fit the probe on.
+        held_out: episodes to score it on.
+        task_names: a name per task id (the games).
+        frame_stack: frames per observation.
+        max_frames: frames drawn per task and side (bounds time and memory).
+        seed: fixes the draws.
+        plot_dir: where to write ``value_pca_<task>.png`` of the held-out embeddings.
+        ridges: ridge penalties to choose from, by the R^2 on the last fifth of the fit frames
+            (whole episodes at the end of the fit set, so that neighbouring frames do not leak).
+        **returns: options of ``index_returns`` (gamma, truncate, ...).
+
+    Returns:
+        Per task name: ``r2``, ``mse`` and the frame counts; tasks that lack rewarded frames on a
+        side are left out.
+    """
+    rng = np.random.default_rng([seed, 0x9_0BE])
+    results: dict[str, dict[str, float]] = {}
+    for task, name in enumerate(task_names):
+        sides = []
+        for index in (train, held_out):
+            values = index_returns(index, **returns)
+            chosen = _valued_frames(index, values, task)
+            if len(chosen) > max_frames:
+                chosen = np.sort(rng.choice(chosen, size=max_frames, replace=False))
+            sides.append((chosen, values[chosen]))
+        (fit_idx, fit_y), (test_idx, test_y) = sides
+        if len(fit_idx) < 2 or len(test_idx) < 2 or np.ptp(test_y) == 0:
+            continue
+        fit_x = embed_frames(encoder, frames.stacked(fit_idx, frame_stack))
+        test_x = embed_frames(encoder, frames.stacked(test_idx, frame_stack))
+        ridge = _choose_ridge(fit_x, fit_y, ridges)
+        probe = value_probe(fit_x, fit_y, test_x, test_y, ridge=ridge)
+        results[name] = {
+            "r2": float(probe["r2"]),
+            "mse": float(probe["mse"]),
+            "ridge": ridge,
+            "fit_frames": len(fit_idx),
+            "test_frames": len(test_idx),
+        }
+        if plot_dir is not None and test_x.shape[1] >= 2:  # a 2-D picture needs 2 dimensions
+            plot_embedding_pca(
+                test_x,
+                test_y,
+                Path(plot_dir) / f"value_pca_{name}.png",
+                title=f"{name}: held-out embeddings by return (probe R^2 {probe['r2']:.3f})",
+            )
+    return results
