@@ -67,6 +67,62 @@ def tcn_sampler(tmp: Path) -> dict:
     return {"triplets_per_s": rate, "batch": 4096, "index_frames": 1_000_000}
 
 
+class _NaiveVEP:
+    """Upstream-style VEP draws: a sorted value -> frame table per task, per-item Python scans."""
+
+    def __init__(self, values, task, episode_end, v_thresh=0.05, d_thresh=4):
+        self.tables = {}
+        for t in np.unique(task[task >= 0]):
+            frames = np.flatnonzero(task == t)
+            order = frames[np.argsort(values[frames], kind="stable")]
+            self.tables[t] = ([float(values[f]) for f in order], [int(f) for f in order])
+        self.episode_end, self.v_thresh, self.d_thresh = episode_end, v_thresh, d_thresh
+
+    def draw(self, n, rng):
+        import bisect
+
+        out = []
+        while len(out) < n:
+            g = 1.0 - rng.random()
+            for keys, frames in self.tables.values():
+                i = min(bisect.bisect_left(keys, g - self.v_thresh), len(keys) - 1)
+                anchor = frames[i]
+                end = int(self.episode_end[anchor])
+                positive = min(anchor + 1 + int(rng.integers(self.d_thresh)), end - 2)
+                out.append((anchor, positive, int(rng.integers(positive + 1, end))))
+        return len(out)
+
+
+@benchmark
+def vep_sampler(tmp: Path) -> dict:
+    """VEP triplet draws per second on a 1M-frame index (2 tasks, sparse rewards), against an
+    upstream-style per-item Python scan."""
+    from navlab.samplers import PlayIndex, VEPSampler
+
+    starts = np.arange(0, 1_000_000, 1000)
+    rng = np.random.default_rng(0)
+    reward = (rng.random(1_000_000) < 0.01).astype(np.float32)
+    index = PlayIndex.from_episodes(
+        starts, starts + 1000, task=np.arange(len(starts)) % 2, reward=reward
+    )
+    t = time.perf_counter()
+    sampler = VEPSampler(index)
+    build_s = time.perf_counter() - t
+    rate = _best_rate(lambda: len(sampler.sample(rng, 4096)["anchor"]))
+    keep = sampler.returns > 0
+    task = np.where(keep, np.arange(10**6) // 1000 % 2, -1)
+    naive = _NaiveVEP(sampler.returns, task, np.repeat(starts + 1000, 1000))
+    naive_rate = _best_rate(lambda: naive.draw(4096, rng), repeats=3)
+    return {
+        "index_frames": 1_000_000,
+        "valued_frames": int(keep.sum()),
+        "build_s": build_s,
+        "triplets_per_s": rate,
+        "naive_python_triplets_per_s": naive_rate,
+        "batch": 4096,
+    }
+
+
 @benchmark
 def frame_gather(tmp: Path) -> dict:
     """Random gathers of single frames and 4-stacks from a memory-mapped 50k-frame dataset."""

@@ -199,26 +199,37 @@ def pretrain(cfg: DictConfig) -> None:
 @hydra.main(version_base="1.3", config_path=CONF, config_name="data")
 @_reports_errors
 def data(cfg: DictConfig) -> None:
-    """``navlab-data``: record or import a dataset (``data=atari_play``)."""
-    from navlab.envs.atari import record_play
+    """``navlab-data``: record (``data=atari_play``) or import (``data=dqn_replay``) play data."""
+    from navlab.envs.atari import import_dqn_replay, record_play
     from navlab.tracking import write_run_manifest
 
     _setup(cfg.threads)
     d = cfg.data
     root = Path(d.root)
     made = {}
-    for game in d.games:
-        out = record_play(
-            game,
-            root / game,
-            num_frames=d.frames_per_game,
-            agent=d.agent,
-            seed=cfg.seed,
-            shard_size=d.shard_size,
-            num_envs=d.num_envs,
-            repeat_action_probability=d.sticky_action_prob,
+    if "source" in d:
+        if len(d.games) != 1:
+            raise ValueError(f"data.games: importing {d.source} needs exactly one game name")
+        game = d.games[0]
+        checkpoints = None if d.checkpoints is None else list(d.checkpoints)
+        out = import_dqn_replay(
+            d.source, root / game, game=game, shard_size=d.shard_size, checkpoints=checkpoints
         )
         made[game] = str(out)
+    else:
+        for game in d.games:
+            out = record_play(
+                game,
+                root / game,
+                num_frames=d.frames_per_game,
+                agent=d.agent,
+                seed=cfg.seed,
+                shard_size=d.shard_size,
+                num_envs=d.num_envs,
+                repeat_action_probability=d.sticky_action_prob,
+            )
+            made[game] = str(out)
+    for game, out in made.items():
         log.info("%s: %s", game, out)
     # The datamodule node belongs to navlab-pretrain (it names the objective's sampler).
     recording = {

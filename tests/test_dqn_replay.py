@@ -289,3 +289,27 @@ def test_resume_refuses_another_game_or_a_recording(replay, tmp_path) -> None:
     record_play("SpaceInvaders", tmp_path / "rec", num_frames=40, num_envs=1, progress=False)
     with pytest.raises(ValueError, match="cannot resume.*source_format=None"):
         import_dqn_replay(logs, tmp_path / "rec", progress=False)
+
+
+def test_navlab_data_imports_through_the_hydra_app(replay, tmp_path) -> None:
+    import subprocess
+    import sys
+
+    logs, _, _ = replay
+    cmd = [
+        str(Path(sys.executable).parent / "navlab-data"),
+        "data=dqn_replay",
+        f"data.source={logs.parent}",
+        f"paths.data_dir={tmp_path}",
+        f"hydra.run.dir={tmp_path}/log",
+    ]
+    out = subprocess.run([*cmd, "data.games=[Pong]"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    via_cli = FrameDataset(tmp_path / "atari_play" / "Pong")
+    direct = import_(logs, tmp_path / "direct")
+    assert len(via_cli) == len(direct) > 0
+    assert (via_cli.frames(range(len(direct))) == direct.frames(range(len(direct)))).all()
+    for name in ("reward", "terminal", "truncated", "episode", "action", "step"):
+        assert (via_cli.column(name) == direct.column(name)).all(), name
+    out = subprocess.run([*cmd, "data.games=[Pong,Qbert]"], capture_output=True, text=True)
+    assert out.returncode == 2 and "exactly one game" in out.stderr
