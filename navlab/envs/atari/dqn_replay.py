@@ -39,7 +39,8 @@ from tqdm import tqdm
 
 import navlab
 from navlab.envs.atari.record import COLUMNS, FRAME_SHAPE
-from navlab.storage import MANIFEST_NAME, FrameDataset, ShardWriter
+from navlab.envs.atari.resume import resume_point
+from navlab.storage import MANIFEST_NAME, ShardWriter
 
 ARRAYS = ("observation", "action", "reward", "terminal")
 ADD_COUNT = "add_count"
@@ -226,28 +227,6 @@ def _write_rows(
         bar.update(len(idx))
 
 
-def _resume_state(root: Path, meta: dict[str, Any]) -> tuple[dict[str, Any], int, int, bool]:
-    """Returns (stored meta, frames, next episode id, whether the last row lacks an end flag).
-
-    Raises:
-        ValueError: ``root`` holds a dataset from another source or game.
-    """
-    if not (root / MANIFEST_NAME).exists():
-        return {}, 0, 0, False
-    ds = FrameDataset(root)
-    old = ds.manifest["meta"]
-    for key in RESUME_KEYS:
-        if old.get(key) != meta[key]:
-            raise ValueError(
-                f"{root / MANIFEST_NAME}: cannot resume, it was imported with "
-                f"{key}={old.get(key)!r}, not {meta[key]!r}"
-            )
-    if len(ds) == 0:
-        return old, 0, 0, False
-    unflagged = not (ds.column("terminal")[-1] or ds.column("truncated")[-1])
-    return old, len(ds), int(ds.column("episode")[-1]) + 1, unflagged
-
-
 def import_dqn_replay(
     source: str | Path,
     root: str | Path,
@@ -310,7 +289,7 @@ def import_dqn_replay(
         "padding_dropped": PADDING,
         "versions": {"navlab": navlab.__version__},
     }
-    old, num_frames, next_episode, unflagged = _resume_state(root, meta)
+    old, num_frames, next_episode, unflagged = resume_point(root, meta, RESUME_KEYS, "imported")
     done: list[int] = list(old.get("checkpoints", []))
     partial: dict[str, int] | None = old.get("partial")
     todo = [c for c in wanted if c not in done]

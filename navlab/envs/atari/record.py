@@ -30,7 +30,8 @@ from tqdm import tqdm
 import navlab
 from navlab.envs.atari.agents import AGENTS, RandomAgent
 from navlab.envs.atari.games import rom_id
-from navlab.storage import MANIFEST_NAME, FrameDataset, ShardWriter
+from navlab.envs.atari.resume import resume_point
+from navlab.storage import ShardWriter
 
 FRAME_SHAPE = (84, 84)
 COLUMNS = {
@@ -105,29 +106,6 @@ class _Episode:
         return n
 
 
-def _resume_state(root: Path, meta: dict[str, Any]) -> tuple[int, bool]:
-    """Returns (next episode id, whether the last row lacks an end flag) of an existing recording.
-
-    Raises:
-        ValueError: the recording was made with a different game, agent, seed or preprocessing.
-    """
-    if not (root / MANIFEST_NAME).exists():
-        return 0, False
-    ds = FrameDataset(root)
-    old = ds.manifest["meta"]
-    for key in RESUME_KEYS:
-        if old.get(key) != meta[key]:
-            raise ValueError(
-                f"{root / MANIFEST_NAME}: cannot resume, it was recorded with "
-                f"{key}={old.get(key)!r}, not {meta[key]!r}"
-            )
-    if len(ds) == 0:
-        return 0, False
-    # A crash keeps only complete shards, which can end inside an episode with no end flag.
-    unflagged = not (ds.column("terminal")[-1] or ds.column("truncated")[-1])
-    return int(ds.column("episode")[-1]) + 1, unflagged
-
-
 def record_play(
     game: str,
     root: str | Path,
@@ -182,7 +160,7 @@ def record_play(
         "rows": "o_t, a_t, r_t (raw), terminal/truncated: the episode ended after a_t",
         "versions": {"navlab": navlab.__version__, "ale_py": ale_py.__version__},
     }
-    next_episode, unflagged = _resume_state(root, meta)
+    _, _, next_episode, unflagged = resume_point(root, meta, RESUME_KEYS, "recorded")
     # More emulator threads than cores only adds switching (measured: 8 envs on 2 cores ran
     # 2.8k steps/s with ale-py's default thread count, 3.7k with two threads).
     threads = min(num_envs, os.cpu_count() or 1)
