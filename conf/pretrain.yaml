@@ -36,9 +36,10 @@ checkpoint:
   every_n_train_steps: 200
 threads: null  # torch threads; null = every core
 # After training: a linear probe from the frozen embedding to the return, per game, fitted on the
-# training episodes and scored (R^2) on the held-out validation episodes; PCA plots beside it.
+# game's training episodes and scored (R^2) on its held-out episodes; PCA plots beside it.
 probe:
   enabled: true
+  games: null   # null: the training games; a list, e.g. [Phoenix, AirRaid]: recorded held-out games
   max_frames: 2000
   gamma: 0.95
   truncate: true

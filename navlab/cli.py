@@ -114,12 +114,19 @@ def _fit(cfg: DictConfig, module, datamodule, run_dir: Path, resume: bool) -> di
 
 
 def _probe(cfg: DictConfig, artifact: Path, datamodule, run_dir: Path) -> dict:
-    """Value probe of the written encoder on the held-out episodes of each game; prints a table."""
+    """Value probe of the written encoder on the held-out episodes of each game; prints a table.
+
+    The games are the training data's (``datamodule``) unless ``probe.games`` names others.
+    """
+    from hydra.utils import instantiate
+
     from navlab.encoders import load_encoder
     from navlab.probes import probe_play
 
-    train, held_out = datamodule.split()
     p = cfg.probe
+    if p.games is not None:
+        datamodule = instantiate(cfg.data.datamodule, games=list(p.games))
+    train, held_out = datamodule.split()
     results = probe_play(
         load_encoder(artifact),
         datamodule.prepare(),
@@ -166,8 +173,8 @@ def pretrain(cfg: DictConfig) -> None:
         instantiate(cfg.optimizer),
         lr_final_factor=cfg.lr_final_factor,
     )
-    dataset_hash, sizes, probe = None, {}, {}
-    if cfg.objective.train or cfg.probe.enabled:
+    datamodule, dataset_hash, sizes, probe = None, None, {}, {}
+    if cfg.objective.train or (cfg.probe.enabled and cfg.probe.games is None):
         datamodule = instantiate(cfg.data.datamodule)
         dataset_hash = datamodule.prepare().content_hash
     if cfg.objective.train:

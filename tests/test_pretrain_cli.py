@@ -164,3 +164,40 @@ def test_fractional_epoch_stops_after_that_share_of_the_batches(data_dir, tmp_pa
     outputs = json.loads((run / "manifest.json").read_text())["outputs"]
     assert outputs["max_steps"] == math.ceil(0.1 * outputs["batches_per_epoch"]) > 1
     assert len(metric_rows(run)) == outputs["max_steps"]
+
+
+def test_probe_scores_held_out_games_and_writes_pictures(data_dir, tmp_path):
+    # The synthetic games have no rewards: give a third game rewards so the probe has targets.
+    import numpy as np
+
+    from navlab.storage import ShardWriter
+
+    columns = {"reward": np.float32, "terminal": bool, "truncated": bool, "episode": np.int64}
+    game = data_dir / "atari_play" / "Rewarded"
+    if not game.exists():
+        rng = np.random.default_rng(0)
+        with ShardWriter(game, frame_shape=(84, 84), columns=columns, shard_size=300) as w:
+            for ep in range(6):
+                n = 100
+                terminal = np.zeros(n, bool)
+                terminal[-1] = True
+                w.extend(
+                    rng.integers(0, 256, (n, 84, 84), dtype=np.uint8),
+                    reward=(np.arange(n) % 9 == 8).astype(np.float32),
+                    terminal=terminal,
+                    truncated=np.zeros(n, bool),
+                    episode=np.full(n, ep),
+                )
+    run = tmp_path / "run"
+    out = pretrain(
+        data_dir,
+        run,
+        "objective=random",
+        "probe.games=[Rewarded]",
+        "data.datamodule.val_fraction=0.34",
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    probe = json.loads((run / "manifest.json").read_text())["outputs"]["probe"]
+    assert set(probe) == {"Rewarded"} and probe["Rewarded"]["test_frames"] > 0
+    assert "value probe Rewarded: held-out R^2" in out.stdout
+    assert (run / "value_pca_Rewarded.png").is_file()
