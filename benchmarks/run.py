@@ -37,7 +37,9 @@ def _best_rate(fn: Callable[[], int], repeats: int = 5) -> float:
     return best
 
 
-def _synthetic_play(root: Path, frames: int, episode_length: int = 1000) -> Path:
+def _synthetic_play(
+    root: Path, frames: int, episode_length: int = 1000, reward_rate: float = 0.0
+) -> Path:
     columns = {"reward": np.float32, "terminal": bool, "truncated": bool, "episode": np.int64}
     rng = np.random.default_rng(0)
     chunk = rng.integers(0, 256, (episode_length, 84, 84), dtype=np.uint8)
@@ -47,7 +49,7 @@ def _synthetic_play(root: Path, frames: int, episode_length: int = 1000) -> Path
             terminal[-1] = True
             w.extend(
                 chunk,
-                reward=np.zeros(episode_length, np.float32),
+                reward=(rng.random(episode_length) < reward_rate).astype(np.float32),
                 terminal=terminal,
                 truncated=np.zeros(episode_length, bool),
                 episode=np.full(episode_length, ep),
@@ -184,6 +186,61 @@ def pretrain_step(tmp: Path) -> dict:
         "step_s_preloaded": compute,
         "batch_load_s": data,
         "data_share_single_process": data / (data + compute),
+    }
+
+
+def _tree_pss_mb(pid: int) -> float:
+    """Proportional set size of a process and its descendants (shared pages split fairly), MB."""
+    total, todo = 0, [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            rollup = Path(f"/proc/{p}/smaps_rollup").read_text()
+            total += next(
+                int(line.split()[1]) for line in rollup.splitlines() if line.startswith("Pss:")
+            )
+            for task in Path(f"/proc/{p}/task").iterdir():
+                todo += [int(c) for c in (task / "children").read_text().split()]
+        except (FileNotFoundError, ProcessLookupError, StopIteration):
+            continue
+    return total / 1024
+
+
+@benchmark
+def pretrain_memory(tmp: Path) -> dict:
+    """Peak memory of navlab-pretrain (VEP, 2 loader workers) over a 1M-frame dataset on disk."""
+    import subprocess
+    import sys
+
+    frames = int(os.environ.get("NAVLAB_BENCH_FRAMES", 1_000_000))
+    steps = int(os.environ.get("NAVLAB_BENCH_STEPS", 1000))
+    root = _synthetic_play(tmp / "data" / "atari_play" / "SpaceInvaders", frames, reward_rate=0.01)
+    disk_gb = sum(f.stat().st_size for f in root.iterdir()) / 1e9
+    cmd = [
+        str(Path(sys.executable).parent / "navlab-pretrain"),
+        "objective=vep",
+        f"paths.data_dir={tmp / 'data'}",
+        "data.games=[SpaceInvaders]",
+        f"hydra.run.dir={tmp / 'run'}",
+        f"trainer.max_steps={steps}",
+        "trainer.enable_progress_bar=false",
+        "probe.enabled=false",
+        "trainer.val_check_interval=500",
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    peak, t = 0.0, time.perf_counter()
+    while proc.poll() is None:
+        peak = max(peak, _tree_pss_mb(proc.pid))
+        time.sleep(0.5)
+    if proc.returncode:
+        raise RuntimeError(proc.stderr.read()[-2000:])
+    return {
+        "frames": frames,
+        "disk_gb": disk_gb,
+        "steps": steps,
+        "workers": 2,
+        "peak_pss_mb": peak,
+        "wall_s": time.perf_counter() - t,
     }
 
 

@@ -10,6 +10,7 @@ import functools
 import logging
 import os
 import sys
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
@@ -47,8 +48,14 @@ def _setup(threads: int | None) -> None:
     import torch
 
     torch.set_num_threads(threads or os.cpu_count() or 1)
+    # Lightning 2.6 on torch 2.14 warns about its own use of a torch pytree API on every run.
+    warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\)")
     # Lightning adds its own stderr handler and still propagates to Hydra's: every line twice.
     logging.getLogger("lightning").handlers.clear()
+    # ... and advertises a cloud service at the start of every fit.
+    logging.getLogger("lightning.pytorch.utilities.rank_zero").addFilter(
+        lambda record: "Tip:" not in record.getMessage()
+    )
 
 
 def _pretrain_run_dir(cfg: DictConfig) -> tuple[Path, bool]:
