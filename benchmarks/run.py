@@ -208,12 +208,13 @@ def _tree_pss_mb(pid: int) -> float:
 
 @benchmark
 def pretrain_memory(tmp: Path) -> dict:
-    """Peak memory of navlab-pretrain (VEP, 2 loader workers) over a 1M-frame dataset on disk."""
+    """Peak memory (PSS of the process tree) of navlab-pretrain, VEP, over a 1M-frame dataset."""
     import subprocess
     import sys
 
     frames = int(os.environ.get("NAVLAB_BENCH_FRAMES", 1_000_000))
     steps = int(os.environ.get("NAVLAB_BENCH_STEPS", 1000))
+    workers = int(os.environ.get("NAVLAB_BENCH_WORKERS", 0))
     root = _synthetic_play(tmp / "data" / "atari_play" / "SpaceInvaders", frames, reward_rate=0.01)
     disk_gb = sum(f.stat().st_size for f in root.iterdir()) / 1e9
     cmd = [
@@ -226,6 +227,7 @@ def pretrain_memory(tmp: Path) -> dict:
         "trainer.enable_progress_bar=false",
         "probe.enabled=false",
         "trainer.val_check_interval=500",
+        f"data.datamodule.num_workers={workers}",
     ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     peak, t = 0.0, time.perf_counter()
@@ -238,10 +240,18 @@ def pretrain_memory(tmp: Path) -> dict:
         "frames": frames,
         "disk_gb": disk_gb,
         "steps": steps,
-        "workers": 2,
+        "workers": workers,
         "peak_pss_mb": peak,
         "wall_s": time.perf_counter() - t,
     }
+
+
+@benchmark
+def rl_env(tmp: Path) -> dict:
+    """Steps/s of the TorchRL Atari env, raw and with a FrozenEncoder (benchmarks/rl_env.py)."""
+    from benchmarks.rl_env import rl_env as measure
+
+    return measure(tmp)
 
 
 def main() -> None:

@@ -263,14 +263,14 @@ def test_verify_detects_a_flipped_byte(written: Path) -> None:
         FrameDataset(written, verify=True)
 
 
-def test_pickled_dataset_reopens_its_maps(written: Path, data) -> None:
+def test_pickled_dataset_reopens_its_files(written: Path, data) -> None:
     frames, _ = data
     ds = FrameDataset(written)
     fresh = len(pickle.dumps(ds))
-    ds.frames(np.arange(30))  # opens every shard's memory map
+    ds.frames(np.arange(30))  # opens every shard's file
     ds.column("reward")
     blob = pickle.dumps(ds)
-    # Neither the maps nor the cached columns travel: the pickle did not grow.
+    # Neither the open files nor the cached columns travel: the pickle did not grow.
     assert len(blob) == fresh
     copy = pickle.loads(blob)
     np.testing.assert_array_equal(copy.frames([29, 0, 8]), frames[[29, 0, 8]])
@@ -285,3 +285,19 @@ def test_atomic_open_leaves_the_old_file_on_error(tmp_path: Path) -> None:
         raise RuntimeError
     assert json.loads(path.read_text()) == {"v": 1}
     assert [p.name for p in tmp_path.iterdir()] == ["x.json"]
+
+
+def test_gathers_read_frames_without_mapping_the_files(written: Path, data) -> None:
+    frames = data[0]
+    ds = FrameDataset(written)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        idx = rng.integers(0, len(ds), (3, 5))
+        np.testing.assert_array_equal(ds.frames(idx), frames[idx])
+    # Repeated and consecutive indices, across shard boundaries, in any order.
+    idx = np.array([13, 6, 7, 8, 8, 29, 0, 0, 14])
+    np.testing.assert_array_equal(ds.frames(idx), frames[idx])
+    # Nothing of the dataset is mapped into the process (page cache stays outside its memory).
+    assert str(written) not in Path("/proc/self/maps").read_text()
+    ds.close()
+    np.testing.assert_array_equal(ds.frames([5]), frames[[5]])

@@ -16,6 +16,6 @@ datamodule:
   frame_stack: 1
   batch_size: 32
   val_fraction: 0.1
-  num_workers: 2
+  num_workers: 0   # the data path costs ~2% of a CPU step (make bench); workers only add memory
   seed: ${seed}
   sampler: ${objective.sampler}

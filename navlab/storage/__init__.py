@@ -1,4 +1,4 @@
-"""Dataset formats: sharded, memory-mapped uint8 frames with per-frame columns and a manifest."""
+"""Dataset formats: sharded uint8 frames (.npy) with per-frame columns and a manifest."""
 
 from navlab.storage.atomic import (
     atomic_open,

@@ -1,7 +1,8 @@
-"""Reads a sharded frame dataset through lazily opened memory maps."""
+"""Reads a sharded frame dataset: frames by positioned reads, columns whole."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -17,13 +18,21 @@ from navlab.storage.manifest import (
     load_manifest,
 )
 
+# Frames are read with os.pread, not through memory maps: on this kernel a fault on a mapped,
+# cached file maps whole large folios around the page, so random frame reads through maps grew
+# the resident set to the dataset's size (measured: 5.5-7.2 GB PSS after 1000 VEP steps over a
+# 1M-frame, 7 GB dataset, even when the maps were dropped every 4096 frames). Positioned reads
+# leave the data in the page cache, which the kernel reclaims, and out of the process.
+MAX_OPEN_SHARDS = 256
+
 
 class FrameDataset:
     """Random access to the frames and per-frame columns of a dataset written by ShardWriter.
 
-    Frames stay on disk: each shard's frame file is memory-mapped on first use, so memory stays
-    bounded whatever the dataset's size. Columns are small and are read whole. Pickling drops
-    the memory maps (each DataLoader worker reopens its own).
+    Frames stay on disk: a gather reads just the requested frames (runs of consecutive frames in
+    one read) from each shard's ``.npy`` file, so memory stays bounded whatever the dataset's
+    size. Columns are small and are read whole. Pickling drops the open files (each DataLoader
+    worker opens its own).
 
     Args:
         root: the dataset directory.
@@ -36,6 +45,7 @@ class FrameDataset:
     """
 
     def __init__(self, root: str | Path, *, verify: bool = False) -> None:
+        self._files: dict[int, tuple[int, int]] = {}  # shard -> (fd, byte offset of frame 0)
         self.root = Path(root)
         self.manifest = load_manifest(self.root)
         shards = self.manifest["shards"]
@@ -44,7 +54,6 @@ class FrameDataset:
         # offsets[i] is the global index of shard i's first frame; offsets[-1] the total.
         sizes = [s["num_frames"] for s in shards]
         self._offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-        self._maps: dict[int, np.ndarray] = {}
         self._columns: dict[str, np.ndarray] = {}
         self._first: np.ndarray | None = None
 
@@ -69,20 +78,53 @@ class FrameDataset:
         return list(self.manifest["columns"])
 
     def __getstate__(self) -> dict[str, Any]:
-        return {**self.__dict__, "_maps": {}, "_columns": {}, "_first": None}
+        return {**self.__dict__, "_files": {}, "_columns": {}, "_first": None}
 
-    def _frame_map(self, shard: int) -> np.ndarray:
-        if shard not in self._maps:
+    def close(self) -> None:
+        """Closes the open shard files (a later gather reopens them)."""
+        while self._files:
+            os.close(self._files.popitem()[1][0])
+
+    def __del__(self) -> None:
+        self.close()
+
+    def _frame_file(self, shard: int) -> tuple[int, int]:
+        """Returns (fd, offset of the first frame) of a shard's frame file, opened on first use."""
+        if shard not in self._files:
             entry = self.manifest["shards"][shard]
             path = self.root / entry["files"][FRAMES]["path"]
-            arr = np.load(path, mmap_mode="r")
+            with open(path, "rb") as f:
+                fmt = np.lib.format
+                read_header = {(1, 0): fmt.read_array_header_1_0, (2, 0): fmt.read_array_header_2_0}
+                version = fmt.read_magic(f)
+                if version not in read_header:
+                    raise DatasetError(f"{path}: .npy format {version} is not supported")
+                shape, fortran, dtype = read_header[version](f)
+                offset = f.tell()
             expected = (entry["num_frames"], *self.frame_shape)
-            if arr.shape != expected or arr.dtype != FRAME_DTYPE:
+            if shape != expected or dtype != FRAME_DTYPE or fortran:
                 raise DatasetError(
-                    f"{path}: holds {arr.dtype} {arr.shape}, the manifest expects uint8 {expected}"
+                    f"{path}: holds {dtype} {shape}, the manifest expects uint8 {expected}"
                 )
-            self._maps[shard] = arr
-        return self._maps[shard]
+            if len(self._files) >= MAX_OPEN_SHARDS:
+                os.close(self._files.pop(next(iter(self._files)))[0])
+            self._files[shard] = (os.open(path, os.O_RDONLY), offset)
+        return self._files[shard]
+
+    def _read_frames(self, shard: int, local: np.ndarray) -> np.ndarray:
+        """Reads frames ``local`` (N,) of one shard; consecutive frames come in one read."""
+        fd, offset = self._frame_file(shard)
+        size = int(np.prod(self.frame_shape))
+        wanted, inverse = np.unique(local, return_inverse=True)
+        cuts = np.flatnonzero(np.diff(wanted) != 1) + 1
+        block = np.empty((len(wanted), *self.frame_shape), dtype=FRAME_DTYPE)
+        for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(wanted)], strict=True):
+            data = os.pread(fd, (b - a) * size, offset + int(wanted[a]) * size)
+            if len(data) != (b - a) * size:
+                path = self.manifest["shards"][shard]["files"][FRAMES]["path"]
+                raise DatasetError(f"{self.root / path}: ended before frame {wanted[b - 1]}")
+            block[a:b] = np.frombuffer(data, FRAME_DTYPE).reshape(b - a, *self.frame_shape)
+        return block[inverse]
 
     def column(self, name: str) -> np.ndarray:
         """Returns the whole column ``name``, (num_frames, *column_shape), read-only."""
@@ -131,7 +173,7 @@ class FrameDataset:
         bounds = np.append(begin, flat.size)
         for s, a, b in zip(present, bounds[:-1], bounds[1:], strict=True):
             sel = order[a:b]
-            out[sel] = self._frame_map(s)[flat[sel] - self._offsets[s]]
+            out[sel] = self._read_frames(s, flat[sel] - self._offsets[s])
         return out.reshape(*idx.shape, *self.frame_shape)
 
     def _episode_first(self) -> np.ndarray:
