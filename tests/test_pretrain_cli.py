@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import write_game
+from conftest import group_options, write_game
 
 from navlab.encoders import load_encoder, read_artifact
 from navlab.storage import FrameDataset
@@ -201,3 +201,31 @@ def test_probe_scores_held_out_games_and_writes_pictures(data_dir, tmp_path):
     assert set(probe) == {"Rewarded"} and probe["Rewarded"]["test_frames"] > 0
     assert "value probe Rewarded: held-out R^2" in out.stdout
     assert (run / "value_pca_Rewarded.png").is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset", group_options("experiment"))
+def test_every_experiment_preset_runs_a_few_steps(preset, tmp_path):
+    import numpy as np
+
+    from navlab.storage import ShardWriter
+
+    columns = {"reward": np.float32, "terminal": bool, "truncated": bool, "episode": np.int64}
+    rng = np.random.default_rng(0)
+    for game in GAMES:
+        with ShardWriter(
+            tmp_path / "atari_play" / game, frame_shape=(84, 84), columns=columns, shard_size=256
+        ) as w:
+            for ep in range(8):
+                terminal = np.zeros(80, bool)
+                terminal[-1] = True
+                w.extend(
+                    rng.integers(0, 256, (80, 84, 84), dtype=np.uint8),
+                    reward=(np.arange(80) % 7 == 6).astype(np.float32),
+                    terminal=terminal,
+                    truncated=np.zeros(80, bool),
+                    episode=np.full(80, ep),
+                )
+    out = pretrain(tmp_path, tmp_path / "run", f"experiment={preset}", "trainer.max_steps=3")
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert (tmp_path / "run" / "encoder.pt").is_file()

@@ -4,7 +4,8 @@
 defaults:
   - override /objective: tcn
 trainer:
-  val_check_interval: 250
+  val_check_interval: 250      # optimizer steps, across epochs (any dataset size)
+  check_val_every_n_epoch: null
   log_every_n_steps: 25
 checkpoint:
   every_n_train_steps: 250
