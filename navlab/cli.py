@@ -257,3 +257,65 @@ def data(cfg: DictConfig) -> None:
         config={"seed": cfg.seed, "data": recording},
     )
     print(f"datasets: {root} ({', '.join(d.games)})")
+
+
+@hydra.main(version_base="1.3", config_path=CONF, config_name="rl")
+@_reports_errors
+def rl(cfg: DictConfig) -> None:
+    """``navlab-rl``: PPO on a frozen encoder's embeddings; writes metrics and a checkpoint."""
+    import torch
+    from torchrl.envs import TransformedEnv
+
+    from navlab.rl import FrozenEncoder, make_env
+    from navlab.rl.ppo import LAST_CHECKPOINT, ppo_config, train_ppo
+    from navlab.storage.atomic import sha256_file
+    from navlab.tracking import write_run_manifest
+
+    _setup(cfg.threads)
+    # TorchRL logs each storage allocation at INFO, in colour, between the progress lines.
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    run_dir = Path(cfg.paths.output_dir)
+    if (run_dir / LAST_CHECKPOINT).exists():
+        raise FileExistsError(f"{run_dir} already holds a run: write elsewhere (hydra.run.dir=...)")
+    if OmegaConf.is_missing(cfg.encoder, "artifact"):
+        raise ValueError("encoder.artifact: required, e.g. encoder.artifact=path/to/encoder.pt")
+    artifact = Path(cfg.encoder.artifact)
+    if not artifact.is_file():
+        raise FileNotFoundError(f"encoder.artifact: no encoder artifact at {artifact}")
+    ppo = ppo_config(OmegaConf.to_container(cfg.ppo, resolve=True))
+    torch.manual_seed(cfg.seed)
+    e = cfg.env
+    base = make_env(
+        e.game,
+        num_envs=e.num_envs,
+        seed=cfg.seed,
+        frame_stack=e.frame_stack,
+        episodic_life=e.episodic_life,
+        reward_clipping=e.reward_clipping,
+        repeat_action_probability=e.repeat_action_probability,
+        max_num_frames_per_episode=e.max_num_frames_per_episode,
+        num_threads=e.num_threads,
+    )
+    try:
+        # Checks the artifact's input shape against the env's pixels before anything trains.
+        env = TransformedEnv(
+            base, FrozenEncoder(artifact, num_stack=e.embedding_stack, device=cfg.encoder.device)
+        )
+    except BaseException:
+        base.close()
+        raise
+    summary = train_ppo(env, ppo, run_dir)
+    OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
+    write_run_manifest(
+        run_dir,
+        task="rl",
+        config=OmegaConf.to_container(cfg, resolve=True),
+        inputs={"encoder": sha256_file(artifact)},
+        outputs=summary,
+    )
+    print(
+        f"trained {summary['frames']} frames in {summary['wall_s']:.1f} s "
+        f"({summary['steps_per_s']:.0f} steps/s)"
+    )
+    print(f"metrics:    {summary['metrics']}")
+    print(f"checkpoint: {summary['checkpoint']}")

@@ -27,7 +27,7 @@ def compose_cfg(tmp_path):
     def _compose(root: str, overrides: list[str] | None = None) -> DictConfig:
         GlobalHydra.instance().clear()
         with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-            data_dir = f"paths.data_dir={tmp_path / 'data'}"
+            data_dir = f"++paths.data_dir={tmp_path / 'data'}"
             cfg = compose(root, overrides=[data_dir, *(overrides or [])])
         with open_dict(cfg):
             cfg.paths.output_dir = str(tmp_path / "run")

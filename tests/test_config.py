@@ -106,3 +106,14 @@ def test_every_loss_applies_to_the_metric_objectives(compose_cfg, name, objectiv
     assert criterion.loss == name
     z = torch.randn(3, 4, 8)
     assert torch.isfinite(criterion.score(*z, group=torch.tensor([0, 0, 1, 1])))
+
+
+@pytest.mark.parametrize("ppo", group_options("ppo"))
+@pytest.mark.parametrize("env", group_options("env"))
+def test_every_rl_env_and_ppo_option_composes_into_sizes(compose_cfg, env, ppo):
+    from navlab.rl.ppo import derive_sizes, ppo_config
+
+    cfg = compose_cfg("rl", [f"env={env}", f"ppo={ppo}", "encoder.artifact=enc.pt"])
+    hyper = ppo_config(OmegaConf.to_container(cfg.ppo, resolve=True))
+    sizes = derive_sizes(hyper, cfg.env.num_envs)
+    assert sizes.total_frames >= hyper.frames_per_batch

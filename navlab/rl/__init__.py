@@ -1,7 +1,16 @@
-"""TorchRL side: the batched env factory and the frozen-encoder transform."""
+"""TorchRL side: the batched env factory, the frozen-encoder transform and PPO."""
 
 from navlab.rl.atari_vector_env import BatchedAtariEnv
 from navlab.rl.envs import ENV_FAMILIES, make_env
 from navlab.rl.frozen_encoder import FrozenEncoder
+from navlab.rl.ppo import PPOConfig, ppo_config, train_ppo
 
-__all__ = ["ENV_FAMILIES", "BatchedAtariEnv", "FrozenEncoder", "make_env"]
+__all__ = [
+    "ENV_FAMILIES",
+    "BatchedAtariEnv",
+    "FrozenEncoder",
+    "PPOConfig",
+    "make_env",
+    "ppo_config",
+    "train_ppo",
+]

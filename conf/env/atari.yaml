@@ -1,0 +1,14 @@
+# An ALE game as one batched TorchRL env (navlab.rl.make_env), with the thesis preprocessing:
+# 30 no-op reset, frame skip 4 with max-pool, FIRE reset, 84x84 grey, reward clipping.
+game: Phoenix
+num_envs: 8
+# Frames per pixel observation; the encoder artifact must take this many channels.
+frame_stack: 1
+# The policy reads the frozen embeddings of the last embedding_stack observations, concatenated
+# (thesis: the past four timesteps).
+embedding_stack: 4
+episodic_life: false
+reward_clipping: true
+repeat_action_probability: 0.0   # sticky actions off, as upstream
+max_num_frames_per_episode: 108000
+num_threads: null   # ALE C++ threads; null = min(num_envs, cores)

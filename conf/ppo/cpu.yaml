@@ -1,0 +1,15 @@
+# Small PPO that shows progress within minutes on a laptop CPU (navlab.rl.ppo.PPOConfig).
+total_frames: 51200       # rounded up to whole batches
+frames_per_batch: 1024    # a multiple of env.num_envs
+minibatch_size: 256       # divides frames_per_batch
+epochs: 4
+lr: 2.5e-4
+gamma: 0.99
+gae_lambda: 0.95
+clip_epsilon: 0.1
+entropy_coeff: 0.01
+critic_coeff: 0.5
+vf_clip: null
+max_grad_norm: 0.5
+normalize_advantage: true
+checkpoint_every: 10      # iterations

@@ -1,0 +1,16 @@
+# Upstream (RLlib) PPO for Atari on frozen embeddings (upstream-facts: clip 0.1, entropy 0.01,
+# gamma 0.95, lr 1e-4, vf_clip 10, train batch 20000, minibatch 2000, 10 SGD iterations, 25M).
+total_frames: 25000000
+frames_per_batch: 20000
+minibatch_size: 2000
+epochs: 10
+lr: 1.0e-4
+gamma: 0.95
+gae_lambda: 0.95          # not in the upstream facts; RLlib's tuned Atari PPO value
+clip_epsilon: 0.1
+entropy_coeff: 0.01
+critic_coeff: 1.0         # RLlib's default vf_loss_coeff
+vf_clip: 10.0
+max_grad_norm: 0.5
+normalize_advantage: true
+checkpoint_every: 10

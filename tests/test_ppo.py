@@ -1,0 +1,156 @@
+"""Frozen-encoder PPO: derived sizes, the trainer in process, and navlab-rl end to end."""
+
+import csv
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from torchrl.envs import TransformedEnv
+
+from navlab.encoders import NatureCNN, save_encoder
+from navlab.rl import FrozenEncoder, make_env
+from navlab.rl.ppo import LAST_CHECKPOINT, PPOConfig, derive_sizes, ppo_config, train_ppo
+from navlab.storage.atomic import sha256_file
+
+BIN = Path(sys.executable).parent
+TINY = {"frames_per_batch": 64, "minibatch_size": 32, "epochs": 2, "checkpoint_every": 2}
+
+
+def _artifact(path: Path, in_channels: int) -> Path:
+    torch.manual_seed(in_channels)
+    config = {
+        "_target_": "navlab.encoders.NatureCNN",
+        "in_channels": in_channels,
+        "embedding_dim": 16,
+        "input_size": 84,
+        "layout": "nature",
+    }
+    return save_encoder(path, NatureCNN(in_channels=in_channels, embedding_dim=16), config)
+
+
+@pytest.fixture(scope="module")
+def artifacts(tmp_path_factory):
+    root = tmp_path_factory.mktemp("encoders")
+    return {c: _artifact(root / f"enc{c}.pt", c) for c in (1, 4)}
+
+
+def navlab_rl(artifact, run_dir, *overrides):
+    cmd = [
+        str(BIN / "navlab-rl"),
+        *([f"encoder.artifact={artifact}"] if artifact else []),
+        f"hydra.run.dir={run_dir}",
+        "env.game=Pong",
+        "env.num_envs=2",
+        *overrides,
+    ]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+
+
+def test_sizes_round_total_frames_up_to_whole_batches():
+    s = derive_sizes(PPOConfig(total_frames=1000, frames_per_batch=64, minibatch_size=16), 4)
+    assert (s.iterations, s.total_frames, s.steps_per_env) == (16, 1024, 16)
+    assert s.minibatches_per_epoch == 4
+    assert s.gradient_steps == 16 * 4 * 4  # iterations * epochs (default 4) * minibatches
+
+
+@pytest.mark.parametrize(
+    ("kw", "envs", "needle"),
+    [
+        ({"frames_per_batch": 60}, 8, "multiple of env.num_envs (8)"),
+        ({"frames_per_batch": 64, "minibatch_size": 48}, 2, "must divide ppo.frames_per_batch"),
+        ({"epochs": 0}, 2, "must be >= 1"),
+    ],
+)
+def test_sizes_reject_batches_that_do_not_divide(kw, envs, needle):
+    with pytest.raises(ValueError, match=needle.replace("(", r"\(").replace(")", r"\)")):
+        derive_sizes(PPOConfig(**kw), envs)
+
+
+def test_unknown_ppo_key_is_named():
+    with pytest.raises(ValueError, match=r"ppo: unknown keys \['entropy_coef'\]"):
+        ppo_config({"lr": 1e-3, "entropy_coef": 0.01})
+    assert ppo_config({"lr": 1e-3}).lr == 1e-3
+
+
+def test_updates_use_stored_embeddings_and_leave_the_encoder_alone(tmp_path):
+    torch.manual_seed(0)
+    encoder = NatureCNN(in_channels=1, embedding_dim=16)
+    before = {k: v.clone() for k, v in encoder.state_dict().items()}
+    embedded = []  # rows embedded per forward call
+    encoder.register_forward_hook(lambda m, args, out: embedded.append(out.shape[0]))
+    env = TransformedEnv(make_env("Pong", num_envs=2, seed=0), FrozenEncoder(encoder))
+    # vf_clip on: the clipped value loss reads the values stored at collection time.
+    cfg = PPOConfig(total_frames=256, vf_clip=10.0, **TINY)
+    summary = train_ppo(env, cfg, tmp_path)
+    assert summary["frames"] == 256
+    # Spec checks embed one zero frame; otherwise the first reset (2 envs), then one frame per
+    # env step: the PPO epochs (4 iterations of minibatches here) never call the CNN. No Pong
+    # game ends in 128 steps, so no partial reset embeds anything more.
+    assert set(embedded[:2]) == {1}
+    assert sum(n for n in embedded if n > 1) == 2 + 256
+    for k, v in encoder.state_dict().items():
+        assert torch.equal(v, before[k]), k
+
+
+def test_navlab_rl_trains_logs_and_checkpoints(artifacts, tmp_path):
+    run = tmp_path / "run"
+    digest = sha256_file(artifacts[1])
+    # A 200-emulator-frame cap ends every Pong episode within 50 steps, so games finish.
+    out = navlab_rl(
+        artifacts[1],
+        run,
+        "ppo.total_frames=256",
+        *(f"ppo.{k}={v}" for k, v in TINY.items()),
+        "env.max_num_frames_per_episode=200",
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert f"checkpoint: {run / LAST_CHECKPOINT}" in out.stdout
+    with open(run / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["frames"]) for r in rows] == [64, 128, 192, 256]
+    for r in rows:
+        for key in ("train/loss_objective", "train/loss_critic", "train/loss_entropy"):
+            assert math.isfinite(float(r[key])), (key, r)
+        assert float(r["train/fps"]) > 0
+    # 128 steps per env and episodes of at most 50 steps: at least 2 games per env end.
+    assert sum(int(r["train/episodes"]) for r in rows) >= 4
+    returns = [float(r["train/episode_reward"]) for r in rows if r["train/episode_reward"]]
+    assert returns and all(-21 <= x <= 21 for x in returns)  # raw Pong scores, not clipped sums
+    ckpt = torch.load(run / LAST_CHECKPOINT, weights_only=True)
+    assert (ckpt["frames"], ckpt["iteration"]) == (256, 4)
+    # One linear layer over 4 stacked 16-d embeddings, one logit per Pong action.
+    assert ckpt["policy"]["module.0.module.weight"].shape == (6, 4 * 16)
+    assert ckpt["optimizer"]["state"]
+    assert sha256_file(artifacts[1]) == digest
+    manifest = json.loads((run / "manifest.json").read_text())
+    assert manifest["inputs"]["encoder"] == digest
+    assert manifest["outputs"]["gradient_steps"] == 4 * 2 * 2
+
+
+def test_encoder_input_shape_mismatch_fails_before_training(artifacts, tmp_path):
+    run = tmp_path / "run"
+    out = navlab_rl(artifacts[4], run, "ppo.total_frames=64", "ppo.frames_per_batch=64")
+    assert out.returncode == 2, out.stderr[-2000:]
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, out.stderr
+    assert lines[0].startswith("navlab-rl: error: ")
+    assert "(4, 84, 84)" in lines[0] and "(1, 84, 84)" in lines[0]
+    assert not (run / "metrics.csv").exists()
+    assert not (run / LAST_CHECKPOINT).exists()
+
+
+@pytest.mark.parametrize(
+    ("artifact", "message"),
+    [
+        (None, "required, e.g. encoder.artifact=path/to/encoder.pt"),
+        ("missing.pt", "no encoder artifact at missing.pt"),
+    ],
+)
+def test_missing_artifact_is_one_line(tmp_path, artifact, message):
+    out = navlab_rl(artifact, tmp_path / "run")
+    assert out.returncode == 2
+    assert out.stderr.strip() == f"navlab-rl: error: encoder.artifact: {message}"
