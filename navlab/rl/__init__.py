@@ -1,7 +1,8 @@
-"""TorchRL side: the batched env factory, the frozen-encoder transform and PPO."""
+"""TorchRL side: the batched env factory, the frozen-encoder transform, PPO and evaluation."""
 
 from navlab.rl.atari_vector_env import BatchedAtariEnv
 from navlab.rl.envs import ENV_FAMILIES, make_env
+from navlab.rl.evaluate import evaluate_checkpoint, evaluate_policy
 from navlab.rl.frozen_encoder import FrozenEncoder
 from navlab.rl.ppo import PPOConfig, ppo_config, train_ppo
 
@@ -10,6 +11,8 @@ __all__ = [
     "BatchedAtariEnv",
     "FrozenEncoder",
     "PPOConfig",
+    "evaluate_checkpoint",
+    "evaluate_policy",
     "make_env",
     "ppo_config",
     "train_ppo",
