@@ -82,24 +82,9 @@ def test_matches_a_frame_by_frame_loop_on_random_data(clip_negative, binarize, t
     n = 3000
     rewards = rng.choice([-1.0, 0.0, 0.5, 2.0], size=n, p=[0.03, 0.9, 0.04, 0.03])
     terminals = rng.random(n) < 0.005
-    got = discounted_returns(
-        rewards,
-        terminals,
-        0.9,
-        clip_negative=clip_negative,
-        binarize=binarize,
-        truncate=truncate,
-        truncate_gap=gap,
-    )
-    want = naive_returns(
-        rewards,
-        terminals,
-        0.9,
-        clip_negative=clip_negative,
-        binarize=binarize,
-        truncate=truncate,
-        gap=gap,
-    )
+    options = dict(clip_negative=clip_negative, binarize=binarize, truncate=truncate)
+    got = discounted_returns(rewards, terminals, 0.9, truncate_gap=gap, **options)
+    want = naive_returns(rewards, terminals, 0.9, gap=gap, **options)
     assert got.dtype == np.float64
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
 
