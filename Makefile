@@ -16,15 +16,11 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# The demo: record play data of both training games, then pretrain a TCN encoder on it.
-DEMO       := outputs/demo
-DEMO_DATA  := paths.data_dir=$(DEMO)/data
-DEMO_PLAY  := data.frames_per_game=30000 data.shard_size=5000
-
+# The demo is the quickstart experiment (conf/quickstart.yaml): play data of DemonAttack and
+# SpaceInvaders -> vep, tcn and random encoders -> frozen-encoder PPO on Phoenix for each ->
+# outputs/quickstart/report.md. A re-run keeps finished stages and resumes the others.
 demo: $(STAMP)
-	$(BIN)/navlab-data $(DEMO_DATA) $(DEMO_PLAY) hydra.run.dir=$(DEMO)/data/log
-	rm -rf $(DEMO)/pretrain
-	$(BIN)/navlab-pretrain experiment=tcn_atari_demo $(DEMO_DATA) hydra.run.dir=$(DEMO)/pretrain
+	$(BIN)/navlab-quickstart
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

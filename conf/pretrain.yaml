@@ -40,7 +40,7 @@ threads: null  # torch threads; null = every core
 probe:
   enabled: true
   games: null   # null: the training games; a list, e.g. [Phoenix, AirRaid]: recorded held-out games
-  max_frames: 2000
+  max_frames: 10000
   gamma: 0.95
   truncate: true
   truncate_gap: 0

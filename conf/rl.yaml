@@ -1,16 +1,30 @@
-# navlab-rl: PPO with a frozen pretrained encoder; writes metrics.csv and checkpoints/last.pt.
+# navlab-rl: PPO on a pretrained encoder's frozen embeddings, or the end-to-end baseline; writes
+# metrics.csv and checkpoints/last.pt.
 # Compose: navlab-rl env=atari env.game=Phoenix ppo=cpu encoder.artifact=path/to/encoder.pt
+#          navlab-rl env=atari env.game=Phoenix ppo=cpu encoder=e2e
 defaults:
   - env: atari
   - ppo: cpu
+  # encoder=frozen (the default): the policy reads the frozen embeddings of encoder.artifact.
+  # encoder=e2e: the end-to-end baseline (thesis Fig. 3.6): encoder.arch, randomly
+  # initialised, embeds each observation and trains with the policy and value heads.
+  # Neither name is a file: conf/encoder/ holds navlab-pretrain's architectures, so
+  # navlab-pretrain refuses encoder=frozen|e2e, and navlab-rl refuses every other name.
+  - optional encoder: frozen
+  - encoder@encoder.arch: nature_cnn   # encoder=e2e's architecture
   - hydra: default
   - _self_
 
 task_name: rl
 encoder:
-  artifact: ???   # an encoder.pt written by navlab-pretrain (navlab.encoders.save_encoder)
-  device: cpu     # where the frozen encoder runs during collection
+  artifact: ???   # encoder=frozen: an encoder.pt written by navlab-pretrain (save_encoder)
+  device: cpu     # encoder=frozen: where the frozen encoder runs during collection
+  arch:
+    in_channels: ${env.frame_stack}
 seed: 0
+# false: a new run; true: continue the newest run of this task_name that has a checkpoint; a
+# path: continue that run directory. Repeat the run's own settings (they are checked).
+resume: false
 # Torch threads. One: a batch of num_envs frames gains little from more, and spare torch threads
 # spin against the ALE threads when the cores are busy (2 cores, SpaceInvaders, 8 envs: 1 thread
 # 980 steps/s idle, 820 with another process on a core; 2 threads 1040 idle, 140 busy).

@@ -58,18 +58,22 @@ def _setup(threads: int | None) -> None:
     )
 
 
-def _pretrain_run_dir(cfg: DictConfig) -> tuple[Path, bool]:
-    """Returns (run directory, whether it resumes); a resumed run goes on in its own directory."""
+def _run_dir(cfg: DictConfig, checkpoint: Path) -> tuple[Path, bool]:
+    """Returns (run directory, whether it resumes); a resumed run goes on in its own directory.
+
+    Args:
+        cfg: the app's config; ``paths.output_dir`` becomes the resumed run's directory.
+        checkpoint: the task's last checkpoint, relative to a run directory.
+    """
     from navlab.tracking import find_resume_dir
-    from navlab.tracking.runs import LAST_CHECKPOINT
 
     run_dir = Path(cfg.paths.output_dir)
-    resume_dir = find_resume_dir(cfg.resume, run_dir.parent)
+    resume_dir = find_resume_dir(cfg.resume, run_dir.parent, checkpoint)
     if resume_dir is not None:
         OmegaConf.update(cfg, "paths.output_dir", str(resume_dir))
         log.info("resuming %s", resume_dir)
         return resume_dir, True
-    if (run_dir / LAST_CHECKPOINT).exists():
+    if (run_dir / checkpoint).exists():
         raise FileExistsError(
             f"{run_dir} already holds a run: continue it with resume={run_dir} "
             "or write elsewhere (hydra.run.dir=...)"
@@ -170,9 +174,10 @@ def pretrain(cfg: DictConfig) -> None:
     from navlab.encoders import save_encoder
     from navlab.pretrain import EncoderPretrainModule, check_artifact
     from navlab.tracking import write_run_manifest
+    from navlab.tracking.runs import LAST_CHECKPOINT
 
     _setup(cfg.threads)
-    run_dir, resume = _pretrain_run_dir(cfg)
+    run_dir, resume = _run_dir(cfg, LAST_CHECKPOINT)
     L.seed_everything(cfg.seed, workers=True)
     module = EncoderPretrainModule(
         instantiate(cfg.encoder),
@@ -237,6 +242,8 @@ def data(cfg: DictConfig) -> None:
                 root / game,
                 num_frames=d.frames_per_game,
                 agent=d.agent,
+                policy=d.policy,
+                policy_epsilon=d.policy_epsilon,
                 seed=cfg.seed,
                 shard_size=d.shard_size,
                 num_envs=d.num_envs,
@@ -262,60 +269,131 @@ def data(cfg: DictConfig) -> None:
 @hydra.main(version_base="1.3", config_path=CONF, config_name="rl")
 @_reports_errors
 def rl(cfg: DictConfig) -> None:
-    """``navlab-rl``: PPO on a frozen encoder's embeddings; writes metrics and a checkpoint."""
+    """``navlab-rl``: PPO on a frozen encoder's embeddings (``encoder=frozen``) or end to end
+    (``encoder=e2e``), with periodic evaluation; ``resume=`` continues a killed run."""
+    from hydra.core.hydra_config import HydraConfig
+
+    # The encoder= choice names no file (conf/rl.yaml), so only Hydra's record of it says which.
+    mode = HydraConfig.get().runtime.choices.get("encoder")
+    if mode not in ("frozen", "e2e"):
+        raise ValueError(
+            f"encoder={mode}: navlab-rl takes encoder=frozen (with encoder.artifact=...) or "
+            "encoder=e2e (its architecture: encoder@encoder.arch=<conf/encoder option>)"
+        )
     import torch
     from torchrl.envs import TransformedEnv
 
-    from navlab.rl import FrozenEncoder, make_env
-    from navlab.rl.ppo import LAST_CHECKPOINT, ppo_config, train_ppo
+    from navlab.rl import FrozenEncoder, StackedEncoder, make_env
+    from navlab.rl.ppo import EVAL_STREAM, LAST_CHECKPOINT, derive_seed, ppo_config, train_ppo
     from navlab.storage.atomic import sha256_file
     from navlab.tracking import write_run_manifest
+    from navlab.tracking.runs import config_changes
 
     _setup(cfg.threads)
     # TorchRL logs each storage allocation at INFO, in colour, between the progress lines.
     logging.getLogger("torchrl").setLevel(logging.WARNING)
-    run_dir = Path(cfg.paths.output_dir)
-    if (run_dir / LAST_CHECKPOINT).exists():
-        raise FileExistsError(f"{run_dir} already holds a run: write elsewhere (hydra.run.dir=...)")
-    if OmegaConf.is_missing(cfg.encoder, "artifact"):
-        raise ValueError("encoder.artifact: required, e.g. encoder.artifact=path/to/encoder.pt")
-    artifact = Path(cfg.encoder.artifact)
-    if not artifact.is_file():
-        raise FileNotFoundError(f"encoder.artifact: no encoder artifact at {artifact}")
+    run_dir, resume = _run_dir(cfg, LAST_CHECKPOINT)
+    OmegaConf.update(cfg, "encoder.mode", mode, force_add=True)
+    config = OmegaConf.to_container(cfg, resolve=True)
+    if resume:
+        saved = run_dir / "config.yaml"
+        changes = config_changes(OmegaConf.to_container(OmegaConf.load(saved)), config)
+        if changes:
+            raise ValueError(
+                f"resume: this command's settings differ from the run's ({saved}): "
+                f"{'; '.join(changes)}; repeat the run's settings"
+            )
+    artifact = None
+    if mode == "frozen":
+        if OmegaConf.is_missing(cfg.encoder, "artifact"):
+            raise ValueError("encoder.artifact: required, e.g. encoder.artifact=path/to/encoder.pt")
+        artifact = Path(cfg.encoder.artifact)
+        if not artifact.is_file():
+            raise FileNotFoundError(f"encoder.artifact: no encoder artifact at {artifact}")
+    elif not OmegaConf.is_missing(cfg.encoder, "artifact"):
+        raise ValueError("encoder.artifact: encoder=e2e trains encoder.arch from scratch; drop it")
+    elif cfg.encoder.device != "cpu":
+        raise ValueError(f"encoder.device: encoder=e2e trains on the cpu, got {cfg.encoder.device}")
     ppo = ppo_config(OmegaConf.to_container(cfg.ppo, resolve=True))
     torch.manual_seed(cfg.seed)
     e = cfg.env
-    base = make_env(
-        e.game,
-        num_envs=e.num_envs,
-        seed=cfg.seed,
-        frame_stack=e.frame_stack,
-        episodic_life=e.episodic_life,
-        reward_clipping=e.reward_clipping,
-        repeat_action_probability=e.repeat_action_probability,
-        max_num_frames_per_episode=e.max_num_frames_per_episode,
-        num_threads=e.num_threads,
-    )
-    try:
-        # Checks the artifact's input shape against the env's pixels before anything trains.
-        env = TransformedEnv(
-            base, FrozenEncoder(artifact, num_stack=e.embedding_stack, device=cfg.encoder.device)
+    trunk = None
+    if mode == "e2e":
+        arch = OmegaConf.to_container(cfg.encoder.arch, resolve=True)
+        trunk = StackedEncoder(arch, num_stack=e.embedding_stack)
+
+    def build_env(seed: int):
+        base = make_env(
+            e.game,
+            num_envs=e.num_envs,
+            seed=seed,
+            frame_stack=e.frame_stack if trunk is None else trunk.frames_needed,
+            episodic_life=e.episodic_life,
+            reward_clipping=e.reward_clipping,
+            repeat_action_probability=e.repeat_action_probability,
+            max_num_frames_per_episode=e.max_num_frames_per_episode,
+            num_threads=e.num_threads,
         )
-    except BaseException:
-        base.close()
-        raise
-    summary = train_ppo(env, ppo, run_dir)
-    OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
+        if trunk is not None:
+            return base
+        try:
+            # Checks the artifact's input shape against the env's pixels before anything trains.
+            return TransformedEnv(
+                base,
+                FrozenEncoder(artifact, num_stack=e.embedding_stack, device=cfg.encoder.device),
+            )
+        except BaseException:
+            base.close()
+            raise
+
+    env = build_env(cfg.seed)
+    eval_env = None
+    try:
+        if ppo.eval_every:
+            eval_env = build_env(derive_seed(cfg.seed, EVAL_STREAM))
+        if not resume:
+            OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
+        summary = train_ppo(
+            env, ppo, run_dir, trunk=trunk, eval_env=eval_env, seed=cfg.seed, resume=resume
+        )
+    finally:
+        env.close(raise_if_closed=False)
+        if eval_env is not None:
+            eval_env.close(raise_if_closed=False)
     write_run_manifest(
         run_dir,
         task="rl",
-        config=OmegaConf.to_container(cfg, resolve=True),
-        inputs={"encoder": sha256_file(artifact)},
+        config=config,
+        inputs={} if artifact is None else {"encoder": sha256_file(artifact)},
         outputs=summary,
     )
     print(
         f"trained {summary['frames']} frames in {summary['wall_s']:.1f} s "
         f"({summary['steps_per_s']:.0f} steps/s)"
     )
+    if ppo.eval_every:
+        print(f"evaluation: mean return {summary['eval/episode_reward']} (last, deterministic)")
     print(f"metrics:    {summary['metrics']}")
     print(f"checkpoint: {summary['checkpoint']}")
+
+
+@hydra.main(version_base="1.3", config_path=CONF, config_name="figure")
+@_reports_errors
+def figure(cfg: DictConfig) -> None:
+    """``navlab-figure``: aggregate finished runs into a report (figures, tables, report.md)."""
+    from hydra.utils import instantiate
+
+    if OmegaConf.is_missing(cfg, "runs"):
+        raise ValueError("runs: required, the directory holding the runs, e.g. runs=outputs/...")
+    report = instantiate(cfg.figure)(cfg.runs, out=cfg.out)
+    print(f"report: {report}")
+
+
+@hydra.main(version_base="1.3", config_path=CONF, config_name="quickstart")
+@_reports_errors
+def quickstart(cfg: DictConfig) -> None:
+    """``navlab-quickstart`` (``make demo``): play data -> encoders -> PPO -> report."""
+    from navlab.quickstart import run_stages
+
+    report = run_stages(cfg)
+    print(report.read_text())

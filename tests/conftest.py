@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import DictConfig, open_dict
@@ -35,6 +36,17 @@ def compose_cfg(tmp_path):
 
     yield _compose
     GlobalHydra.instance().clear()
+
+
+@pytest.fixture
+def one_torch_thread():
+    """One torch thread, as navlab-rl and navlab-data run (conf/rl.yaml, conf/data.yaml threads):
+    in-process RL tests that play ALE and run a CNN took 10-16x longer with 2 threads on 2 cores
+    that another process also used."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 PLAY_COLUMNS = {"reward": np.float32, "terminal": bool, "truncated": bool, "episode": np.int64}

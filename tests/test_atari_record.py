@@ -19,6 +19,7 @@ from navlab.envs.atari import record as record_module
 from navlab.storage import FrameDataset
 
 NAMES = ["NOOP", "FIRE", "RIGHT", "LEFT", "RIGHTFIRE", "LEFTFIRE"]  # SpaceInvaders' minimal set
+FRAMES = np.zeros((4, 84, 84), dtype=np.uint8)  # what scripted agents are shown (and ignore)
 
 
 def record(root: Path, num_frames: int, **kwargs) -> FrameDataset:
@@ -105,11 +106,11 @@ def test_crash_keeps_complete_shards_and_resumes(tmp_path: Path, monkeypatch) ->
     class CtrlC(RandomAgent):
         calls = 0
 
-        def act(self, new_episode: np.ndarray) -> np.ndarray:
+        def act(self, obs: np.ndarray, new_episode: np.ndarray) -> np.ndarray:
             CtrlC.calls += 1
             if CtrlC.calls > 700:
                 raise KeyboardInterrupt
-            return super().act(new_episode)
+            return super().act(obs, new_episode)
 
     monkeypatch.setitem(record_module.AGENTS, "random", CtrlC)
     with pytest.raises(KeyboardInterrupt):
@@ -126,11 +127,40 @@ def test_crash_keeps_complete_shards_and_resumes(tmp_path: Path, monkeypatch) ->
     check_episodes(ds)
 
 
+def test_agents_see_the_frame_they_act_on(tmp_path: Path, monkeypatch) -> None:
+    seen: dict[tuple[bytes, int], set[bool]] = {}
+
+    class Spy(RandomAgent):
+        def act(self, obs: np.ndarray, new_episode: np.ndarray) -> np.ndarray:
+            assert obs.shape == (2, 84, 84) and obs.dtype == np.uint8
+            actions = super().act(obs, new_episode)
+            for frame, action, new in zip(obs, actions, new_episode, strict=True):
+                seen.setdefault((frame.tobytes(), int(action)), set()).add(bool(new))
+            return actions
+
+    monkeypatch.setitem(record_module.AGENTS, "random", Spy)
+    # A 400-emulator-frame cap ends episodes every 100 steps, inside the recording.
+    monkeypatch.setitem(record_module.PREPROCESSING, "max_num_frames_per_episode", 400)
+    ds = record(tmp_path, 500)
+    first = ds.column("step") == 0
+    assert first.sum() >= 4
+    frames, actions = ds.frames(np.arange(len(ds))), ds.column("action")
+    for frame, action, start in zip(frames, actions, first, strict=True):
+        # Each row's (o_t, a_t) was one act() call, flagged new_episode exactly at step 0.
+        assert start in seen[(frame.tobytes(), int(action))]
+
+
 def test_bad_arguments_are_named(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="'Spaceinvaders'.*like 'SpaceInvaders'"):
         record_play("Spaceinvaders", tmp_path, num_frames=10)
     with pytest.raises(ValueError, match="agent: expected one of"):
         record_play("SpaceInvaders", tmp_path, num_frames=10, agent="ppo")
+    with pytest.raises(
+        ValueError, match="agent='policy' needs a navlab-rl run.*data.policy=<run dir>"
+    ):
+        record_play("SpaceInvaders", tmp_path, num_frames=10, agent="policy")
+    with pytest.raises(ValueError, match="policy: 'runs/x' is set, but agent='random'"):
+        record_play("SpaceInvaders", tmp_path, num_frames=10, policy="runs/x")
     record(tmp_path, 10)
     with pytest.raises(ValueError, match="agent='random', not 'sticky_fire'"):
         record(tmp_path, 20, agent="sticky_fire")
@@ -150,14 +180,14 @@ def test_game_lists_are_ale_games() -> None:
 
 def test_random_agent_is_uniform() -> None:
     agent = RandomAgent(NAMES, 4, np.random.default_rng(0))
-    actions = np.concatenate([agent.act(np.zeros(4, dtype=bool)) for _ in range(6000)])
+    actions = np.concatenate([agent.act(FRAMES[:4], np.zeros(4, dtype=bool)) for _ in range(6000)])
     np.testing.assert_allclose(np.bincount(actions, minlength=6) / actions.size, 1 / 6, atol=0.01)
 
 
 def test_sticky_fire_agent_statistics() -> None:
     agent = StickyFireAgent(NAMES, 1, np.random.default_rng(0))
     held = np.zeros(1, dtype=bool)
-    actions = np.concatenate([agent.act(held) for _ in range(40_000)])
+    actions = np.concatenate([agent.act(FRAMES[:1], held) for _ in range(40_000)])
     # A fresh action is FIRE-containing with 0.5 + 0.5 * 3/6 = 0.75, i.e. 1/4 per FIRE action
     # and 1/12 per other; the previous action is one of them, so a fresh draw repeats it with
     # sum p^2 = 3/16 + 3/144, and a step repeats with 0.75 + 0.25 * that.
@@ -167,7 +197,7 @@ def test_sticky_fire_agent_statistics() -> None:
     assert repeats == pytest.approx(0.75 + 0.25 * (3 / 16 + 3 / 144), abs=0.02)
     # At an episode start the previous action is never held.
     starts = np.ones(1, dtype=bool)
-    fresh = np.concatenate([agent.act(starts) for _ in range(40_000)])
+    fresh = np.concatenate([agent.act(FRAMES[:1], starts) for _ in range(40_000)])
     assert (fresh[1:] == fresh[:-1]).mean() == pytest.approx(3 / 16 + 3 / 144, abs=0.02)
 
 

@@ -20,6 +20,9 @@ BIN = Path(sys.executable).parent
 TINY = {"frames_per_batch": 64, "minibatch_size": 32, "epochs": 2, "checkpoint_every": 2}
 
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
 def _artifact(path: Path, in_channels: int) -> Path:
     torch.manual_seed(in_channels)
     config = {
@@ -58,14 +61,30 @@ def test_sizes_round_total_frames_up_to_whole_batches():
 
 
 @pytest.mark.parametrize(
+    ("every", "evaluations"),
+    # 16 iterations of 64 frames (1024). Every 100: the iterations whose frames pass 100, 200,
+    # ..., 1000 (2, 4, 5, 7, 8, 10, 11, 13, 15, 16; the last is one). Every 256: 4, 8, 12, 16.
+    # Every 5000: only the last. 0: none.
+    [(100, 10), (256, 4), (5000, 1), (0, 0)],
+)
+def test_sizes_count_the_evaluations(every, evaluations):
+    s = derive_sizes(
+        PPOConfig(total_frames=1024, frames_per_batch=64, minibatch_size=64, eval_every=every), 4
+    )
+    assert s.evaluations == evaluations
+
+
+@pytest.mark.parametrize(
     ("kw", "envs", "needle"),
     [
         ({"frames_per_batch": 60}, 8, "multiple of env.num_envs (8)"),
         ({"frames_per_batch": 64, "minibatch_size": 48}, 2, "must divide ppo.frames_per_batch"),
         ({"epochs": 0}, 2, "must be >= 1"),
+        ({"eval_every": -1}, 2, "eval_every must be >= 0"),
+        ({"eval_max_steps": 0}, 2, "eval_max_steps >= 1"),
     ],
 )
-def test_sizes_reject_batches_that_do_not_divide(kw, envs, needle):
+def test_sizes_reject_bad_settings(kw, envs, needle):
     with pytest.raises(ValueError, match=needle.replace("(", r"\(").replace(")", r"\)")):
         derive_sizes(PPOConfig(**kw), envs)
 

@@ -21,7 +21,7 @@ def linear_data(rng, n: int, d: int, beta: np.ndarray, noise: float):
 def test_r2_matches_lstsq_with_intercept() -> None:
     rng = np.random.default_rng(0)
     beta = np.array([1.0, -2.0, 0.5])
-    # Features on very different scales: standardising must not change the least-squares fit.
+    # Features on very different scales: scaling must not change the least-squares fit.
     scale = np.array([1e-3, 1.0, 1e3])
     x, y = linear_data(rng, 200, 3, beta, 1.0)
     tx, ty = linear_data(rng, 100, 3, beta, 1.0)
@@ -34,8 +34,31 @@ def test_r2_matches_lstsq_with_intercept() -> None:
     assert got["mse"] == pytest.approx(np.mean((ty - pred) ** 2), rel=1e-10)
     np.testing.assert_allclose(got["weights"], coef[:3], rtol=1e-8)
     assert got["bias"] == pytest.approx(coef[3], rel=1e-8)
-    # The default tiny ridge barely moves it.
-    assert value_probe(x * scale, y, tx * scale, ty)["r2"] == pytest.approx(r2, abs=1e-3)
+
+
+def test_ridge_is_relative_to_the_embedding_scale() -> None:
+    rng = np.random.default_rng(5)
+    x, y = linear_data(rng, 300, 4, np.array([1.0, -2.0, 0.5, 0.0]), 1.0)
+    tx, ty = linear_data(rng, 100, 4, np.array([1.0, -2.0, 0.5, 0.0]), 1.0)
+    for ridge in (0.0, 0.3, 30.0):
+        base = value_probe(x, y, tx, ty, ridge=ridge)
+        scaled = value_probe(1e3 * x, y, 1e3 * tx, ty, ridge=ridge)
+        assert scaled["r2"] == pytest.approx(base["r2"], abs=1e-9)
+        np.testing.assert_allclose(1e3 * scaled["weights"], base["weights"], rtol=1e-8)
+
+
+def test_a_nearly_dead_feature_does_not_blow_up_held_out_predictions() -> None:
+    # A unit active on one fit frame but on many held-out ones (a ReLU feature): standardised
+    # on its own it would be scaled up ~45x and dominate the held-out predictions.
+    rng = np.random.default_rng(6)
+    x, y = linear_data(rng, 2000, 3, np.array([1.0, 1.0, 1.0]), 0.5)
+    tx, ty = linear_data(rng, 500, 3, np.array([1.0, 1.0, 1.0]), 0.5)
+    dead, tdead = np.zeros(len(x)), np.where(rng.random(len(tx)) < 0.5, 1.0, 0.0)
+    dead[0] = 1.0
+    y[0] += 3.0  # the one active frame happens to have a high value
+    clean = value_probe(x, y, tx, ty, ridge=0.1)["r2"]
+    got = value_probe(np.column_stack([x, dead]), y, np.column_stack([tx, tdead]), ty, ridge=0.1)
+    assert got["r2"] > clean - 0.05
 
 
 def test_r2_near_theoretical_value() -> None:
@@ -64,7 +87,8 @@ def test_ridge_matches_closed_form_and_shrinks() -> None:
     z = (x[:, 0] - m) / s
     for lam in (0.0, 0.5, 3.0):
         out = value_probe(x, y, x, y, ridge=lam)
-        # One standardised feature has z @ z / n == 1, so w = mean(z * (y - mean(y))) / (1 + lam).
+        # One feature scaled to unit variance has z @ z / n == 1, so
+        # w = mean(z * (y - mean(y))) / (1 + lam).
         w = np.mean(z * (y - y.mean())) / (1 + lam) / s
         assert out["weights"][0] == pytest.approx(w, rel=1e-12)
         assert out["bias"] == pytest.approx(y.mean() - m * w, rel=1e-12)

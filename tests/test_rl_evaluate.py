@@ -1,4 +1,6 @@
+import csv
 import json
+import logging
 
 import pytest
 import torch
@@ -7,14 +9,16 @@ from torchrl.envs import TransformedEnv
 from navlab.encoders import NatureCNN
 from navlab.rl import FrozenEncoder, make_env
 from navlab.rl.evaluate import evaluate_checkpoint, evaluate_policy
-from navlab.rl.ppo import make_heads, save_checkpoint
+from navlab.rl.ppo import METRICS_FILE, PPOConfig, make_heads, save_checkpoint, train_ppo
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-def _env():
+def _env(seed: int = 3):
     torch.manual_seed(0)
     encoder = NatureCNN(in_channels=1, embedding_dim=8).eval()
     # A 200-emulator-frame cap ends every Pong game within 50 steps.
-    base = make_env("Pong", num_envs=2, seed=3, max_num_frames_per_episode=200)
+    base = make_env("Pong", num_envs=2, seed=seed, max_num_frames_per_episode=200)
     return TransformedEnv(base, FrozenEncoder(encoder))
 
 
@@ -39,3 +43,47 @@ def test_bad_episode_count_is_named():
     actor, _ = make_heads(env)
     with pytest.raises(ValueError, match="episodes"):
         evaluate_policy(env, actor, episodes=0)
+
+
+def test_an_evaluation_out_of_steps_returns_what_ended_or_raises():
+    env = _env()
+    actor, _ = make_heads(env)
+    # 10 steps: no 50-step game ends.
+    assert evaluate_policy(env, actor, episodes=2, max_steps=10, allow_partial=True) == []
+    with pytest.raises(RuntimeError, match="only 0 of 2 games ended in 10 steps"):
+        evaluate_policy(env, actor, episodes=2, max_steps=10)
+    # 60 steps: both envs end a game.
+    assert len(evaluate_policy(env, actor, episodes=2, max_steps=60, allow_partial=True)) == 2
+
+
+def test_training_evaluates_on_schedule_and_survives_an_unfinished_evaluation(tmp_path, caplog):
+    # 64 frames per iteration, eval every 100: after iteration 2 (128 frames passes 100) and
+    # after the last (3, 192 frames: no multiple passed, but it is the last). A 5-step cap
+    # ends no game: the run logs it and goes on.
+    cfg = PPOConfig(
+        total_frames=192,
+        frames_per_batch=64,
+        minibatch_size=32,
+        epochs=1,
+        eval_every=100,
+        eval_episodes=2,
+        eval_max_steps=5,
+    )
+    with caplog.at_level(logging.WARNING, logger="navlab.rl.ppo"):
+        summary = train_ppo(_env(), cfg, tmp_path, eval_env=_env(seed=4))
+    assert summary["evaluations"] == 2
+    with open(tmp_path / METRICS_FILE) as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["eval/episodes"], r["eval/episode_reward"]) for r in rows] == [
+        ("", ""),
+        ("0", ""),
+        ("0", ""),
+    ]
+    assert all(float(r["wall_s"]) > 0 for r in rows)
+    assert caplog.text.count("evaluation stopped after 5 steps with 0 of 2 games ended") == 2
+
+
+def test_evaluation_needs_an_eval_env(tmp_path):
+    cfg = PPOConfig(frames_per_batch=64, minibatch_size=32, eval_every=64)
+    with pytest.raises(ValueError, match="ppo.eval_every: evaluation needs an eval_env"):
+        train_ppo(_env(), cfg, tmp_path)

@@ -3,7 +3,11 @@ root: ${paths.data_dir}/atari_play
 games: [DemonAttack, SpaceInvaders]
 # Recording (navlab-data)
 frames_per_game: 100000
-agent: sticky_fire
+agent: sticky_fire   # random | sticky_fire | policy
+# agent=policy: a navlab-rl run directory (config.yaml + checkpoints/last.pt, frozen encoder) that
+# plays, sampling its policy, with a uniform random action with probability policy_epsilon.
+policy: null
+policy_epsilon: 0.05
 num_envs: 8
 shard_size: 10000
 sticky_action_prob: 0.0

@@ -2,10 +2,12 @@
 # 30 no-op reset, frame skip 4 with max-pool, FIRE reset, 84x84 grey, reward clipping.
 game: Phoenix
 num_envs: 8
-# Frames per pixel observation; the encoder artifact must take this many channels.
+# Frames per observation; the encoder (the artifact, or encoder.arch with encoder=e2e) takes
+# this many channels.
 frame_stack: 1
-# The policy reads the frozen embeddings of the last embedding_stack observations, concatenated
-# (thesis: the past four timesteps).
+# The policy reads the embeddings of the last embedding_stack observations, concatenated
+# (thesis: the past four timesteps). With encoder=e2e the env stacks
+# embedding_stack + frame_stack - 1 frames and the trained encoder embeds each observation.
 embedding_stack: 4
 episodic_life: false
 reward_clipping: true

@@ -13,3 +13,9 @@ vf_clip: null
 max_grad_norm: 0.5
 normalize_advantage: true
 checkpoint_every: 10      # iterations
+# Deterministic evaluation on a second env (another seed): after every eval_every env steps
+# and after the last iteration; 0 turns it off. Here 4 evaluations of 8 games; one stops after
+# eval_max_steps batched steps (8 envs: 20,000 env steps, about 20 s) and logs the games done.
+eval_every: 12800
+eval_episodes: 8
+eval_max_steps: 2500

@@ -14,3 +14,8 @@ vf_clip: 10.0
 max_grad_norm: 0.5
 normalize_advantage: true
 checkpoint_every: 10
+# Not in the upstream facts: 50 evaluations of 10 games over the run. 27,000 steps are one
+# whole game at the 108,000-frame cap (frame skip 4).
+eval_every: 500000
+eval_episodes: 10
+eval_max_steps: 27000

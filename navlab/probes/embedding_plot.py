@@ -5,11 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 from numpy.typing import ArrayLike
 
-from navlab.storage import atomic_open
+from navlab.figures.canvas import new_figure, save_figure
 
 
 def pca(x: ArrayLike, k: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -70,8 +68,7 @@ def plot_embedding_pca(
     scores, _, explained = pca(embeddings, k=2)
     if values.shape != (len(scores),):
         raise ValueError(f"values: expected shape ({len(scores)},), got {values.shape}")
-    fig = Figure(figsize=(5.0, 4.0), dpi=100)
-    FigureCanvasAgg(fig)
+    fig = new_figure(5.0, 4.0)
     ax = fig.add_subplot()
     points = ax.scatter(scores[:, 0], scores[:, 1], c=values, cmap="viridis", s=6)
     fig.colorbar(points, ax=ax, label="value")
@@ -79,8 +76,4 @@ def plot_embedding_pca(
     ax.set_ylabel(f"PC 2 ({100 * explained[1]:.1f}% of variance)")
     if title:
         ax.set_title(title)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_open(path, "wb") as f:
-        fig.savefig(f, format="png")
-    return path
+    return save_figure(fig, path)

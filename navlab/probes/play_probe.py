@@ -26,16 +26,28 @@ def _valued_frames(index: PlayIndex, returns: np.ndarray, task: int) -> np.ndarr
     return frames[returns[frames] > 0]
 
 
-RIDGES = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
+RIDGES = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0, 1000.0)
 
 
-def _choose_ridge(x: np.ndarray, y: np.ndarray, ridges: Sequence[float]) -> float:
-    """The ridge penalty whose probe, fitted on the first 4/5 of (x, y), scores best on the rest."""
-    cut = (4 * len(y)) // 5
-    if cut < 2 or np.ptp(y[cut:]) == 0:
-        return float(max(ridges))
-    scores = [value_probe(x[:cut], y[:cut], x[cut:], y[cut:], ridge=r)["r2"] for r in ridges]
-    return float(ridges[int(np.argmax(scores))])
+def _choose_ridge(
+    x: np.ndarray, y: np.ndarray, episode: np.ndarray, ridges: Sequence[float], folds: int = 5
+) -> float:
+    """The ridge penalty with the best mean R^2 over folds of whole episodes of the fit frames.
+
+    Whole episodes per fold, so that neighbouring (nearly equal) frames never sit on both
+    sides of a split; with fewer than two episodes the largest penalty is taken.
+    """
+    groups = np.array_split(np.unique(episode), min(folds, len(np.unique(episode))))
+    scores = np.zeros(len(ridges))
+    used = 0
+    for group in groups:
+        held = np.isin(episode, group)
+        if held.all() or np.ptp(y[held]) == 0:
+            continue
+        used += 1
+        for i, r in enumerate(ridges):
+            scores[i] += value_probe(x[~held], y[~held], x[held], y[held], ridge=r)["r2"]
+    return float(ridges[int(np.argmax(scores))]) if used else float(max(ridges))
 
 
 def probe_play(
@@ -46,7 +58,7 @@ def probe_play(
     *,
     task_names: Sequence[str],
     frame_stack: int = 1,
-    max_frames: int = 2000,
+    max_frames: int = 10_000,
     seed: int = 0,
     plot_dir: str | Path | None = None,
     ridges: Sequence[float] = RIDGES,
@@ -67,8 +79,8 @@ def probe_play(
         max_frames: frames drawn per task and side (bounds time and memory).
         seed: fixes the draws.
         plot_dir: where to write ``value_pca_<task>.png`` of the held-out embeddings.
-        ridges: ridge penalties to choose from, by the R^2 on the last fifth of the fit frames
-            (whole episodes at the end of the fit set, so that neighbouring frames do not leak).
+        ridges: ridge penalties to choose from, by 5-fold cross-validation over whole fit
+            episodes.
         **returns: options of ``index_returns`` (gamma, truncate, ...).
 
     Returns:
@@ -90,7 +102,8 @@ def probe_play(
             continue
         fit_x = embed_frames(encoder, frames.stacked(fit_idx, frame_stack))
         test_x = embed_frames(encoder, frames.stacked(test_idx, frame_stack))
-        ridge = _choose_ridge(fit_x, fit_y, ridges)
+        episode = np.searchsorted(np.sort(train.starts), fit_idx, side="right")
+        ridge = _choose_ridge(fit_x, fit_y, episode, ridges)
         probe = value_probe(fit_x, fit_y, test_x, test_y, ridge=ridge)
         results[name] = {
             "r2": float(probe["r2"]),

@@ -34,11 +34,14 @@ def value_probe(
 ) -> dict[str, Any]:
     """Fits a ridge regression from embeddings to values and scores it on held-out data.
 
-    Features are standardised with the training mean and standard deviation (constant
-    features become zero), and the intercept is not penalised. The fit minimises
-    ``mean((y - z @ w - b) ** 2) + ridge * |w|^2`` over standardised features ``z``, so
-    ``ridge`` is relative to unit-variance features whatever the embedding's scale. All in
-    float64.
+    Features are centred and divided by one common scale, the root of the mean feature
+    variance of the training set, and the intercept is not penalised. The fit minimises
+    ``mean((y - z @ w - b) ** 2) + ridge * |w|^2`` over the scaled features ``z``, so ``ridge``
+    is relative to the embedding's average variance whatever its overall scale, and the
+    penalty is isotropic in the embedding's own geometry. Features are not standardised one
+    by one: that inflates nearly-dead units (a ReLU active on a handful of fit frames) on
+    held-out data, which made a random encoder's held-out R^2 on SpaceInvaders swing between
+    0.12 and -90 across draws of 2000 fit frames. All in float64.
 
     Args:
         train_x: (N, D) training embeddings.
@@ -65,15 +68,15 @@ def value_probe(
     sst = float(np.sum((ty - ty.mean()) ** 2))
     if sst == 0.0:
         raise ValueError("test_y: all values are equal, so R^2 (1 - SSE/SST) is undefined")
-    mean, std = x.mean(axis=0), x.std(axis=0)
-    std[std == 0] = 1.0
-    z = (x - mean) / std
+    mean = x.mean(axis=0)
+    scale = float(np.sqrt(x.var(axis=0).mean())) or 1.0
+    z = (x - mean) / scale
     n = len(z)
     # lstsq rather than solve: with ridge 0 the normal equations may be singular.
     w = np.linalg.lstsq(
         z.T @ z / n + ridge * np.eye(z.shape[1]), z.T @ (y - y.mean()) / n, rcond=None
     )[0]
-    weights = w / std
+    weights = w / scale
     bias = float(y.mean() - mean @ weights)
     sse = float(np.sum((ty - tx @ weights - bias) ** 2))
     return {"r2": 1.0 - sse / sst, "mse": sse / len(ty), "weights": weights, "bias": bias}

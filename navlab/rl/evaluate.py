@@ -9,24 +9,36 @@ import torch
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from navlab.rl.ppo import make_heads
+from navlab.rl.networks import StackedEncoder, make_heads
 from navlab.storage.atomic import atomic_write_json
 
 
 def evaluate_policy(
-    env: EnvBase, actor: torch.nn.Module, *, episodes: int, max_steps: int = 100_000
+    env: EnvBase,
+    actor: torch.nn.Module,
+    *,
+    episodes: int,
+    max_steps: int = 100_000,
+    allow_partial: bool = False,
 ) -> list[float]:
     """Plays the actor's most likely action until ``episodes`` games have ended.
 
     Args:
-        env: a batched env (with the FrozenEncoder transform) reporting ``episode_reward`` and
-            ``episode_done``; it is reset first.
+        env: a batched env (with the FrozenEncoder transform, or the pixel stacks of an
+            end-to-end actor) reporting ``episode_reward`` and ``episode_done``; it is reset
+            first.
         actor: the policy, as built by ``make_heads``.
         episodes: games to finish.
         max_steps: batched steps after which evaluation gives up (a policy that never ends a game).
+        allow_partial: when ``max_steps`` runs out, return the games that ended (maybe none)
+            instead of raising.
 
     Returns:
         The raw returns of the first ``episodes`` games to end.
+
+    Raises:
+        RuntimeError: fewer than ``episodes`` games ended in ``max_steps`` steps and
+            ``allow_partial`` is False.
     """
     if episodes < 1:
         raise ValueError(f"episodes: expected >= 1, got {episodes}")
@@ -39,6 +51,8 @@ def evaluate_policy(
             returns += stepped["next", "episode_reward"].reshape(-1)[done].tolist()
             if len(returns) >= episodes:
                 return returns[:episodes]
+    if allow_partial:
+        return returns
     raise RuntimeError(
         f"evaluation: only {len(returns)} of {episodes} games ended in {max_steps} steps"
     )
@@ -49,11 +63,20 @@ def evaluate_checkpoint(
 ) -> dict:
     """Loads the policy of a ``navlab-rl`` checkpoint, evaluates it and writes ``out`` (JSON).
 
+    Args:
+        checkpoint: a ``checkpoints/last.pt``.
+        env: the env the run trained on (another seed): with the FrozenEncoder transform for
+            a frozen-encoder run, the raw pixel stacks for an end-to-end (``encoder=e2e``) one.
+        out: the JSON file to write.
+        episodes: games to finish.
+
     Returns:
         ``{"checkpoint", "frames", "episodes", "returns", "mean", "std"}`` as written.
     """
     state = torch.load(checkpoint, weights_only=True)
-    actor, _ = make_heads(env)
+    e2e = state.get("e2e")
+    trunk = None if e2e is None else StackedEncoder(e2e["encoder"], num_stack=e2e["num_stack"])
+    actor, _ = make_heads(env, trunk=trunk)
     actor.load_state_dict(state["policy"])
     returns = evaluate_policy(env, actor, episodes=episodes)
     result = {

@@ -1,8 +1,18 @@
-"""PPO on a frozen encoder's embeddings, built from TorchRL's pieces.
+"""PPO on a frozen encoder's embeddings, or end to end, built from TorchRL's pieces.
 
-The env (a ``TransformedEnv`` ending in ``FrozenEncoder``) hands the collector embeddings, not
-pixels, so the rollout stores (B, T, k * D) embeddings and the PPO epochs only run the two
-linear heads: the CNN runs once per env step, during collection, and never in an update.
+Frozen path: the env (a ``TransformedEnv`` ending in ``FrozenEncoder``) hands the collector
+embeddings, not pixels, so the rollout stores (B, T, k * D) embeddings and the PPO epochs only
+run the two linear heads: the CNN runs once per env step, during collection, and never in an
+update. End-to-end path (``trunk``): the env hands pixel stacks and a trainable
+``StackedEncoder`` in front of the heads learns with them (thesis Fig. 3.6's baseline).
+
+Resuming (``resume=True``) continues from ``checkpoints/last.pt``: weights, optimiser, torch's
+RNG, the frame and iteration counters, the wall clock and ``metrics.csv``. The games do not
+continue: ale-py 0.12's vector env (``ale_py._ale_py.ALEVectorInterface``) cannot save or
+restore emulator state, so the resumed envs start new games, reseeded with
+``derive_seed(seed, TRAIN_STREAM, iteration)``. A resumed run is therefore a pure function of
+its checkpoint and seed (two resumes of one checkpoint agree), though not the run that an
+uninterrupted process would have made.
 """
 
 from __future__ import annotations
@@ -14,8 +24,9 @@ import time
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
@@ -23,10 +34,11 @@ from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
 from torchrl.envs import EnvBase
-from torchrl.modules import ProbabilisticActor, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
+from navlab.rl.evaluate import evaluate_policy
+from navlab.rl.networks import StackedEncoder, make_heads, value_network
 from navlab.storage.atomic import atomic_open
 
 log = logging.getLogger(__name__)
@@ -42,7 +54,11 @@ COLUMNS = (
     "train/episodes",
     "train/fps",
     *(f"train/{k}" for k in LOSS_KEYS),
+    "eval/episode_reward",
+    "eval/episodes",
 )
+# Seed streams of derive_seed: the training envs after a resume, the evaluation env.
+TRAIN_STREAM, EVAL_STREAM = 0, 1
 
 
 @dataclass(frozen=True)
@@ -64,6 +80,11 @@ class PPOConfig:
         max_grad_norm: gradient norm clip.
         normalize_advantage: standardise advantages per minibatch.
         checkpoint_every: iterations between checkpoints (one is always written at the end).
+        eval_every: env steps between deterministic evaluations (after the iteration whose
+            frames reach the next multiple, and always after the last); 0: none.
+        eval_episodes: games an evaluation finishes; their mean raw return is logged.
+        eval_max_steps: batched env steps after which an evaluation stops and logs the games
+            that ended so far (a deterministic policy may never end one).
     """
 
     total_frames: int = 50_000
@@ -80,6 +101,9 @@ class PPOConfig:
     max_grad_norm: float = 0.5
     normalize_advantage: bool = True
     checkpoint_every: int = 10
+    eval_every: int = 0
+    eval_episodes: int = 8
+    eval_max_steps: int = 27_000
 
 
 def ppo_config(node: Mapping[str, object]) -> PPOConfig:
@@ -108,6 +132,7 @@ class PPOSizes:
     iterations: int
     total_frames: int
     gradient_steps: int
+    evaluations: int
 
 
 def derive_sizes(cfg: PPOConfig, num_envs: int) -> PPOSizes:
@@ -135,6 +160,11 @@ def derive_sizes(cfg: PPOConfig, num_envs: int) -> PPOSizes:
         )
     if fpb % mb:
         raise ValueError(f"ppo.minibatch_size ({mb}) must divide ppo.frames_per_batch ({fpb})")
+    if cfg.eval_every < 0 or min(cfg.eval_episodes, cfg.eval_max_steps) < 1:
+        raise ValueError(
+            "ppo: eval_every must be >= 0 (0: no evaluation) and eval_episodes, eval_max_steps "
+            f">= 1, got {cfg.eval_every}, {cfg.eval_episodes}, {cfg.eval_max_steps}"
+        )
     iterations = math.ceil(cfg.total_frames / fpb)
     return PPOSizes(
         num_envs=num_envs,
@@ -146,44 +176,53 @@ def derive_sizes(cfg: PPOConfig, num_envs: int) -> PPOSizes:
         iterations=iterations,
         total_frames=iterations * fpb,
         gradient_steps=iterations * cfg.epochs * (fpb // mb),
+        evaluations=sum(_evaluates(i, cfg, iterations) for i in range(1, iterations + 1)),
     )
 
 
-def make_heads(env: EnvBase, in_key: str = "embedding") -> tuple[ProbabilisticActor, ValueOperator]:
-    """One linear policy layer and one linear value layer over ``in_key``.
+def _evaluates(iteration: int, cfg: PPOConfig, iterations: int) -> bool:
+    """Whether an evaluation follows ``iteration``: its frames passed a multiple of
+    ``eval_every``, or it is the last."""
+    if not cfg.eval_every:
+        return False
+    frames = iteration * cfg.frames_per_batch
+    crossed = frames // cfg.eval_every > (frames - cfg.frames_per_batch) // cfg.eval_every
+    return crossed or iteration == iterations
 
-    Args:
-        env: the env whose observation spec holds ``in_key`` (*batch, F) and whose action
-            spec is ``Categorical``.
-        in_key: the embedding observation.
 
-    Returns:
-        (actor writing ``action`` and its ``action_log_prob``, value writing ``state_value``).
-    """
-    features = env.observation_spec[in_key].shape[-1]
-    num_actions = env.action_spec.space.n
-    logits = TensorDictModule(
-        nn.Linear(features, num_actions), in_keys=[in_key], out_keys=["logits"]
-    )
-    actor = ProbabilisticActor(
-        logits,
-        in_keys=["logits"],
-        spec=env.full_action_spec["action"],
-        distribution_class=torch.distributions.Categorical,
-        return_log_prob=True,
-    )
-    value = ValueOperator(nn.Linear(features, 1), in_keys=[in_key])
-    return actor, value
+def derive_seed(seed: int, *key: int) -> int:
+    """A seed in [0, 2**31) that depends on (seed, *key) only; numpy's ``SeedSequence`` makes
+    the streams of different keys (and of ``seed + 1``) independent."""
+    return int(np.random.SeedSequence([seed, *key]).generate_state(1)[0] >> 1)
 
 
 class _MetricsCSV:
-    """Appends one row of ``COLUMNS`` per iteration, flushed so a killed run keeps its rows."""
+    """Appends one row of ``COLUMNS`` per iteration, flushed so a killed run keeps its rows.
 
-    def __init__(self, path: Path) -> None:
+    Args:
+        path: the CSV file.
+        keep_through: None starts a new file; an iteration (a resumed run) keeps the rows up
+            to it, drops the later ones a killed run wrote (the file is rewritten atomically),
+            and appends after them.
+    """
+
+    def __init__(self, path: Path, *, keep_through: int | None = None) -> None:
         self.path = path
-        self._file: IO[str] = open(path, "w", newline="")  # noqa: SIM115 - closed by close()
-        self._writer = csv.DictWriter(self._file, fieldnames=COLUMNS)
-        self._writer.writeheader()
+        if keep_through is not None:
+            rows = []
+            if path.exists():
+                with open(path, newline="") as f:
+                    rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= keep_through]
+            with atomic_open(path, "w") as f:
+                writer = csv.DictWriter(f, fieldnames=COLUMNS, restval="")
+                writer.writeheader()
+                writer.writerows(rows)
+        self._file: IO[str] = open(  # noqa: SIM115 - closed by close()
+            path, "w" if keep_through is None else "a", newline=""
+        )
+        self._writer = csv.DictWriter(self._file, fieldnames=COLUMNS, restval="")
+        if keep_through is None:
+            self._writer.writeheader()
 
     def write(self, row: dict[str, float | int | str]) -> None:
         self._writer.writerow(row)
@@ -193,6 +232,10 @@ class _MetricsCSV:
         self._file.close()
 
 
+# What a checkpoint holds beyond the weights and the optimiser, so a run can continue from it.
+COUNTERS = ("frames", "iteration", "wall_s", "train_s")
+
+
 def save_checkpoint(
     path: Path,
     actor: nn.Module,
@@ -200,18 +243,62 @@ def save_checkpoint(
     optim: torch.optim.Optimizer,
     frames: int,
     iteration: int,
+    *,
+    wall_s: float = 0.0,
+    train_s: float = 0.0,
+    trunk: StackedEncoder | None = None,
 ) -> None:
-    """Writes the policy, value, optimiser and counters atomically (loadable weights-only)."""
+    """Writes a checkpoint atomically; ``torch.load(path, weights_only=True)`` reads it.
+
+    Args:
+        path: the file.
+        actor: the policy (its state dict is ``"policy"``).
+        value: the value head (``"value"``).
+        optim: the optimiser (``"optimizer"``).
+        frames: env steps trained on so far.
+        iteration: iterations done so far.
+        wall_s: seconds since the run started (all its processes), evaluations included.
+        train_s: the part of ``wall_s`` spent collecting and updating.
+        trunk: the end-to-end trunk inside ``actor``, whose config (``"e2e"``) rebuilds it;
+            None for the frozen path.
+    """
     state = {
         "policy": actor.state_dict(),
         "value": value.state_dict(),
         "optimizer": optim.state_dict(),
         "frames": frames,
         "iteration": iteration,
+        "wall_s": wall_s,
+        "train_s": train_s,
+        "torch_rng": torch.get_rng_state(),
+        "e2e": None if trunk is None else trunk.config,
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_open(path, "wb") as f:
         torch.save(state, f)
+
+
+def load_checkpoint(
+    path: Path, actor: nn.Module, value: nn.Module, optim: torch.optim.Optimizer
+) -> dict[str, Any]:
+    """Restores the weights, the optimiser and torch's RNG from ``save_checkpoint``'s file.
+
+    Returns:
+        The ``COUNTERS`` it holds.
+
+    Raises:
+        ValueError: the file lacks what a resumed run needs.
+    """
+    state = torch.load(path, weights_only=True)
+    needed = ("policy", "value", "optimizer", "torch_rng", *COUNTERS)
+    missing = [k for k in needed if k not in state]
+    if missing:
+        raise ValueError(f"{path}: checkpoint has no {missing}, so the run cannot continue from it")
+    actor.load_state_dict(state["policy"])
+    value.load_state_dict(state["value"])
+    optim.load_state_dict(state["optimizer"])
+    torch.set_rng_state(state["torch_rng"])
+    return {k: state[k] for k in COUNTERS}
 
 
 def _finished_episodes(batch: TensorDictBase) -> torch.Tensor:
@@ -222,36 +309,118 @@ def _finished_episodes(batch: TensorDictBase) -> torch.Tensor:
     return nxt.get("episode_reward")[nxt.get("episode_done")]
 
 
+def _add_state_values(value_net: TensorDictModule, batch: TensorDictBase, chunk: int) -> None:
+    """Writes ``state_value`` (B, T, 1) for ``batch`` (B, T) and for its ``next`` observations.
+
+    ``chunk`` rows go through ``value_net`` at a time: an end-to-end trunk on a whole
+    thesis-sized batch of pixel stacks at once would need gigabytes of activations.
+    """
+    with torch.no_grad():
+        for td in (batch, batch.get("next")):
+            flat = td.select(*value_net.in_keys).reshape(-1)
+            values = [
+                value_net(flat[i : i + chunk]).get("state_value")
+                for i in range(0, flat.numel(), chunk)
+            ]
+            td.set("state_value", torch.cat(values).reshape(*td.batch_size, 1))
+
+
+def _evaluate(
+    env: EnvBase, actor: nn.Module, cfg: PPOConfig, iteration: int
+) -> dict[str, float | int | str]:
+    """The ``eval/`` columns of one evaluation; one that runs out of steps is logged, not fatal."""
+    returns = evaluate_policy(
+        env,
+        actor,
+        episodes=cfg.eval_episodes,
+        max_steps=cfg.eval_max_steps,
+        allow_partial=True,
+    )
+    if len(returns) < cfg.eval_episodes:
+        log.warning(
+            "iteration %d: evaluation stopped after %d steps with %d of %d games ended; "
+            "eval/episode_reward is the mean of those",
+            iteration,
+            cfg.eval_max_steps,
+            len(returns),
+            cfg.eval_episodes,
+        )
+    return {
+        "eval/episode_reward": float(np.mean(returns)) if returns else "",
+        "eval/episodes": len(returns),
+    }
+
+
+def _clocks(done: dict[str, Any], elapsed: float, eval_s: float) -> dict[str, float]:
+    """The run's ``wall_s`` and ``train_s`` (``save_checkpoint``), carried over a resume."""
+    return {"wall_s": done["wall_s"] + elapsed, "train_s": done["train_s"] + elapsed - eval_s}
+
+
+def _check_resumable(done: dict[str, Any], sizes: PPOSizes, checkpoint: Path) -> None:
+    it, frames = done["iteration"], done["frames"]
+    if frames != it * sizes.frames_per_batch:
+        raise ValueError(
+            f"{checkpoint}: {frames} frames after {it} iterations do not fit "
+            f"ppo.frames_per_batch={sizes.frames_per_batch}"
+        )
+    if it >= sizes.iterations:
+        raise ValueError(
+            f"{checkpoint}: the run already finished ({it} of {sizes.iterations} iterations); "
+            "nothing to resume"
+        )
+
+
 def train_ppo(
     env: EnvBase,
     cfg: PPOConfig,
     run_dir: str | Path,
     *,
     in_key: str = "embedding",
+    trunk: StackedEncoder | None = None,
+    eval_env: EnvBase | None = None,
+    seed: int = 0,
+    resume: bool = False,
 ) -> dict[str, object]:
-    """Trains a linear policy and value head on ``env``'s ``in_key`` with clipped PPO.
+    """Trains linear policy and value heads (and ``trunk``, if given) with clipped PPO.
 
     Each iteration collects ``frames_per_batch`` steps, computes GAE once over the batch
     (B, T), then runs ``epochs`` passes of minibatches drawn without replacement from the
-    flattened batch. Writes ``run_dir/metrics.csv`` (a row per iteration) and
+    flattened batch. Writes ``run_dir/metrics.csv`` (a row per iteration: ``COLUMNS``, the
+    ``eval/`` ones empty without an evaluation; ``train/fps`` leaves evaluation time out) and
     ``run_dir/checkpoints/last.pt``.
 
     Args:
-        env: a batched env (batch size ``[num_envs]``) with an ``in_key`` observation and a
-            ``Categorical`` action; seeded by the caller, as is torch.
+        env: a batched env (batch size ``[num_envs]``) with a ``Categorical`` action and an
+            ``in_key`` observation (or, with a trunk, the ``pixels`` stack it reads); seeded by
+            the caller, as is torch.
         cfg: the hyperparameters.
         run_dir: where the metrics and checkpoint go.
-        in_key: the observation the heads read.
+        in_key: the embedding the heads read.
+        trunk: None for the frozen path; otherwise the encoder trained end to end in front of
+            both heads (``navlab.rl.networks.make_heads``).
+        eval_env: an env like ``env`` (another seed) for the evaluations; needed when
+            ``cfg.eval_every`` is set. Seeded once by the caller: each evaluation resets it.
+        seed: the run's seed; a resumed run reseeds ``env`` from it (module docstring).
+        resume: continue from ``run_dir/checkpoints/last.pt`` instead of starting anew.
 
     Returns:
-        A summary: the derived sizes, frames collected, wall-clock seconds, mean steps/s,
-        the metrics and checkpoint paths.
+        A summary: the derived sizes, frames trained on, wall-clock and training seconds, mean
+        steps/s of training, the last evaluation's mean return, the iteration resumed from,
+        and the metrics and checkpoint paths.
+
+    Raises:
+        ValueError: ``eval_every`` without an ``eval_env``, or a checkpoint that does not fit
+            (``resume``).
     """
     run_dir = Path(run_dir)
     sizes = derive_sizes(cfg, env.batch_size[0])
+    if cfg.eval_every and eval_env is None:
+        raise ValueError("ppo.eval_every: evaluation needs an eval_env")
     log.info("derived sizes: %s", asdict(sizes))
-    actor, value = make_heads(env, in_key)
-    advantage = GAE(gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=value)
+    actor, value = make_heads(env, in_key, trunk=trunk)
+    state_value = value_network(value, trunk, in_key)
+    # Values come from state_value in chunks (_add_state_values), not from GAE's own calls.
+    advantage = GAE(gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=None)
     loss_module = ClipPPOLoss(
         actor,
         value,
@@ -262,33 +431,58 @@ def train_ppo(
         clip_value=cfg.vf_clip,
         normalize_advantage=cfg.normalize_advantage,
     )
+    # The trunk sits in the actor only (the value head reads the embedding the actor wrote),
+    # so each parameter reaches the optimiser once.
     optim = torch.optim.Adam(loss_module.parameters(), lr=cfg.lr)
+    checkpoint = run_dir / LAST_CHECKPOINT
+    done: dict[str, Any] = {"frames": 0, "iteration": 0, "wall_s": 0.0, "train_s": 0.0}
+    if resume:
+        done = load_checkpoint(checkpoint, actor, value, optim)
+        _check_resumable(done, sizes, checkpoint)
+        reseed = derive_seed(seed, TRAIN_STREAM, done["iteration"])
+        env.set_seed(reseed)
+        log.info(
+            "resuming from %s at iteration %d (%d frames); ale-py cannot restore emulator "
+            "state, so the %d envs start new games (seed %d)",
+            checkpoint,
+            done["iteration"],
+            done["frames"],
+            sizes.num_envs,
+            reseed,
+        )
     buffer = ReplayBuffer(
         storage=LazyTensorStorage(sizes.frames_per_batch),
         sampler=SamplerWithoutReplacement(),
         batch_size=sizes.minibatch_size,
     )
-    collector = Collector(
-        env,
-        actor,
-        frames_per_batch=sizes.frames_per_batch,
-        total_frames=sizes.total_frames,
-        # The heads read embeddings only; no recurrent state or init flags to track.
-        auto_register_policy_transforms=False,
-    )
-    metrics = _MetricsCSV(run_dir / METRICS_FILE)
-    checkpoint = run_dir / LAST_CHECKPOINT
+    # The loss needs no next observations; an end-to-end actor recomputes the embedding.
+    unused = ["next", *([in_key] if trunk is not None else [])]
     updates = sizes.epochs * sizes.minibatches_per_epoch  # gradient steps per iteration
-    frames, iteration = 0, 0
+    frames, iteration = done["frames"], done["iteration"]
+    last_eval: float | str = ""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    metrics = _MetricsCSV(run_dir / METRICS_FILE, keep_through=iteration if resume else None)
+    collector = None
     start = time.perf_counter()
+    eval_s = 0.0  # this process's time in evaluations
     try:
+        collector = Collector(
+            env,
+            actor,
+            frames_per_batch=sizes.frames_per_batch,
+            total_frames=sizes.total_frames - frames,
+            # The policy keeps no recurrent state or init flags to track.
+            auto_register_policy_transforms=False,
+        )
         for batch in collector:  # (B, T)
             iteration += 1
             frames += batch.numel()
+            returns = _finished_episodes(batch)
+            _add_state_values(state_value, batch, sizes.minibatch_size)
             with torch.no_grad():
                 advantage(batch)
             buffer.empty()
-            buffer.extend(batch.reshape(-1))
+            buffer.extend(batch.exclude(*unused).reshape(-1))
             totals = dict.fromkeys(LOSS_KEYS, 0.0)
             for _ in range(updates):
                 losses = loss_module(buffer.sample())
@@ -299,38 +493,52 @@ def train_ppo(
                 optim.step()
                 for k in LOSS_KEYS:
                     totals[k] += losses[k].item()
-            wall = time.perf_counter() - start
-            returns = _finished_episodes(batch)
-            row = {
+            row: dict[str, float | int | str] = {
                 "iteration": iteration,
                 "frames": frames,
-                "wall_s": round(wall, 3),
                 "train/episode_reward": returns.mean().item() if returns.numel() else "",
                 "train/episodes": returns.numel(),
-                "train/fps": round(frames / wall, 1),
                 **{f"train/{k}": totals[k] / updates for k in LOSS_KEYS},
             }
+            if _evaluates(iteration, cfg, sizes.iterations):
+                began = time.perf_counter()
+                row.update(_evaluate(eval_env, actor, cfg, iteration))
+                eval_s += time.perf_counter() - began
+                last_eval = row["eval/episode_reward"]
+            clocks = _clocks(done, time.perf_counter() - start, eval_s)
+            row["wall_s"] = round(clocks["wall_s"], 3)
+            row["train/fps"] = round(frames / clocks["train_s"], 1)
             metrics.write(row)
+            evaluated = ""
+            if "eval/episodes" in row:
+                mean = f"{last_eval:g}" if row["eval/episodes"] else "-"
+                evaluated = f", eval {mean} ({row['eval/episodes']} games)"
             log.info(
-                "iteration %d/%d: %d frames, %.0f steps/s, episode reward %s",
+                "iteration %d/%d: %d frames, %.0f steps/s, episode reward %s%s",
                 iteration,
                 sizes.iterations,
                 frames,
                 row["train/fps"],
                 f"{returns.mean().item():g}" if returns.numel() else "-",
+                evaluated,
             )
             if iteration % cfg.checkpoint_every == 0 and iteration < sizes.iterations:
-                save_checkpoint(checkpoint, actor, value, optim, frames, iteration)
+                save_checkpoint(
+                    checkpoint, actor, value, optim, frames, iteration, **clocks, trunk=trunk
+                )
     finally:
         metrics.close()
-        collector.shutdown()
-    save_checkpoint(checkpoint, actor, value, optim, frames, iteration)
-    wall = time.perf_counter() - start
+        if collector is not None:
+            collector.shutdown()
+    clocks = _clocks(done, time.perf_counter() - start, eval_s)
+    save_checkpoint(checkpoint, actor, value, optim, frames, iteration, **clocks, trunk=trunk)
     return {
         **asdict(sizes),
         "frames": frames,
-        "wall_s": wall,
-        "steps_per_s": frames / wall,
+        **clocks,
+        "steps_per_s": frames / clocks["train_s"],
+        "eval/episode_reward": last_eval,
+        "resumed_from_iteration": done["iteration"] if resume else None,
         "metrics": str(metrics.path),
         "checkpoint": str(checkpoint),
     }

@@ -1,13 +1,32 @@
-"""Scripted play agents: they choose one action per environment and step, from a seeded generator.
+"""Play agents: they choose one action per environment and step, from a seeded generator.
 
-Actions are indices into the game's minimal action set.
+Every agent has ``act(obs, new_episode)``; actions are indices into the game's minimal action
+set. The scripted agents ignore the frames; ``policy`` plays a trained ``navlab-rl`` run.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from navlab.rl.policy import RunPolicy
+
+
+class Agent(Protocol):
+    """What the recorder asks of an agent."""
+
+    def act(self, obs: np.ndarray, new_episode: np.ndarray) -> np.ndarray:
+        """Returns (num_envs,) int64 actions.
+
+        Args:
+            obs: (num_envs, 84, 84) uint8, each env's current frame.
+            new_episode: (num_envs,) bool, the frame starts an episode.
+        """
+        ...
 
 
 class RandomAgent:
@@ -22,8 +41,8 @@ class RandomAgent:
     def __init__(self, action_names: Sequence[str], num_envs: int, rng: np.random.Generator):
         self.num_actions, self.num_envs, self.rng = len(action_names), num_envs, rng
 
-    def act(self, new_episode: np.ndarray) -> np.ndarray:
-        """Returns (num_envs,) int64 actions; ``new_episode`` (num_envs,) bool: fresh starts."""
+    def act(self, obs: np.ndarray, new_episode: np.ndarray) -> np.ndarray:
+        """Returns (num_envs,) int64 actions; ``obs`` is unused (see ``Agent.act``)."""
         return self.rng.integers(0, self.num_actions, size=self.num_envs)
 
 
@@ -58,8 +77,8 @@ class StickyFireAgent(RandomAgent):
         self.repeat_prob, self.fire_prob = repeat_prob, fire_prob
         self.previous = np.zeros(num_envs, dtype=np.int64)
 
-    def act(self, new_episode: np.ndarray) -> np.ndarray:
-        """Returns (num_envs,) int64 actions; ``new_episode`` (num_envs,) bool: fresh starts."""
+    def act(self, obs: np.ndarray, new_episode: np.ndarray) -> np.ndarray:
+        """Returns (num_envs,) int64 actions; ``obs`` is unused (see ``Agent.act``)."""
         n = self.num_envs
         uniform = self.rng.integers(0, self.num_actions, size=n)
         fire = self.fire_actions[self.rng.integers(0, len(self.fire_actions), size=n)]
@@ -69,4 +88,27 @@ class StickyFireAgent(RandomAgent):
         return self.previous
 
 
-AGENTS = {"random": RandomAgent, "sticky_fire": StickyFireAgent}
+def policy_agent(
+    action_names: Sequence[str],
+    num_envs: int,
+    rng: np.random.Generator,
+    *,
+    policy: RunPolicy | str | os.PathLike,
+    epsilon: float = 0.05,
+) -> Agent:
+    """The ``policy`` agent: a trained ``navlab-rl`` run (``navlab.rl.policy.PolicyAgent``).
+
+    Args:
+        action_names: ALE names of the minimal action set.
+        num_envs: environments acted for at once.
+        rng: the generator behind every choice.
+        policy: the run directory (or its checkpoint), or a ``navlab.rl.policy.RunPolicy``.
+        epsilon: probability of a uniform action instead of the policy's.
+    """
+    # Imported on use: navlab.rl imports this package, and torch is only needed here.
+    from navlab.rl.policy import PolicyAgent
+
+    return PolicyAgent(action_names, num_envs, rng, policy=policy, epsilon=epsilon)
+
+
+AGENTS = {"random": RandomAgent, "sticky_fire": StickyFireAgent, "policy": policy_agent}

@@ -14,10 +14,15 @@ Row ``t`` of an episode holds observation ``o_t``, the action ``a_t`` the agent 
 the reward ``r_t`` that action earned, and whether the episode ended right after it
 (``terminal``: the game ended; ``truncated``: it was cut, by the frame cap or by the end of the
 recording). The last observation of an episode is not stored (the DQN-replay convention).
+
+The manifest's meta names the agent; for ``agent="policy"`` also the policy: ``policy`` (the
+checkpoint's and encoder's SHA-256 and epsilon, which a resumed recording must match) and
+``policy_run`` (where they were read from, the run's game and training frames).
 """
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 from typing import Any
@@ -28,7 +33,7 @@ from ale_py.vector_env import AtariVectorEnv
 from tqdm import tqdm
 
 import navlab
-from navlab.envs.atari.agents import AGENTS, RandomAgent
+from navlab.envs.atari.agents import AGENTS, Agent
 from navlab.envs.atari.games import rom_id
 from navlab.envs.atari.resume import resume_point
 from navlab.storage import ShardWriter
@@ -58,7 +63,9 @@ PREPROCESSING: dict[str, Any] = {
     "max_num_frames_per_episode": 108_000,
 }
 # What must agree for a recording to be resumed (the rest of the meta may change).
-RESUME_KEYS = ("game", "agent", "seed", "preprocessing")
+RESUME_KEYS = ("game", "agent", "seed", "preprocessing", "policy")
+
+log = logging.getLogger(__name__)
 
 
 class _Episode:
@@ -112,6 +119,8 @@ def record_play(
     *,
     num_frames: int,
     agent: str = "random",
+    policy: str | os.PathLike | None = None,
+    policy_epsilon: float = 0.05,
     seed: int = 0,
     shard_size: int = 10_000,
     num_envs: int = 8,
@@ -131,7 +140,10 @@ def record_play(
         game: an ALE game, e.g. ``"SpaceInvaders"``.
         root: the dataset directory.
         num_frames: total frames the dataset should hold.
-        agent: ``"random"`` or ``"sticky_fire"`` (see ``navlab.envs.atari.agents``).
+        agent: ``"random"``, ``"sticky_fire"`` or ``"policy"`` (``navlab.envs.atari.agents``).
+        policy: with ``agent="policy"`` (and only then), the ``navlab-rl`` run directory or
+            checkpoint that plays (``navlab.rl.policy.load_policy``).
+        policy_epsilon: the policy agent's probability of a uniform random action.
         seed: fixes the environments' and the agent's randomness.
         shard_size: frames per shard.
         num_envs: environments stepped in parallel (memory: one running episode each).
@@ -143,6 +155,13 @@ def record_play(
     """
     if agent not in AGENTS:
         raise ValueError(f"agent: expected one of {sorted(AGENTS)}, got {agent!r}")
+    if agent == "policy" and policy is None:
+        raise ValueError(
+            "policy: agent='policy' needs a navlab-rl run directory "
+            "(navlab-data: data.agent=policy data.policy=<run dir>)"
+        )
+    if agent != "policy" and policy is not None:
+        raise ValueError(f"policy: {str(policy)!r} is set, but agent={agent!r} does not use it")
     if num_frames < 0 or num_envs < 1:
         raise ValueError(
             f"expected num_frames >= 0 and num_envs >= 1, got {num_frames}, {num_envs}"
@@ -159,8 +178,30 @@ def record_play(
         "backend": "ale_py.vector_env.AtariVectorEnv",
         "rows": "o_t, a_t, r_t (raw), terminal/truncated: the episode ended after a_t",
         "versions": {"navlab": navlab.__version__, "ale_py": ale_py.__version__},
+        "policy": None,
     }
-    _, _, next_episode, unflagged = resume_point(root, meta, RESUME_KEYS, "recorded")
+    options: dict[str, Any] = {}
+    if policy is not None:
+        # Imported here: torch and torchrl load only for this agent.
+        from navlab.rl.policy import load_policy
+
+        run = load_policy(policy)
+        if rom_id(run.game) != rom:
+            log.warning("policy: %s trained on %s plays %s", run.run_dir, run.game, game)
+        options = {"policy": run, "epsilon": float(policy_epsilon)}
+        meta["policy"] = {
+            "checkpoint_sha256": run.checkpoint_sha256,
+            "encoder_sha256": run.encoder_sha256,
+            "epsilon": float(policy_epsilon),
+        }
+        meta["policy_run"] = {
+            "run_dir": str(run.run_dir),
+            "checkpoint": str(run.checkpoint),
+            "encoder": str(run.encoder_path),
+            "game": run.game,
+            "frames": run.frames,
+        }
+    _, start, next_episode, unflagged = resume_point(root, meta, RESUME_KEYS, "recorded")
     # More emulator threads than cores only adds switching (measured: 8 envs on 2 cores ran
     # 2.8k steps/s with ale-py's default thread count, 3.7k with two threads).
     threads = min(num_envs, os.cpu_count() or 1)
@@ -168,16 +209,17 @@ def record_play(
     try:
         names = [a.name for a in envs.ale.get_action_set()]
         meta.update(action_names=names, num_envs=num_envs)
+        # A resumed recording draws new episodes rather than replaying the first ones.
+        env_seq, agent_seq = np.random.SeedSequence([seed, start]).spawn(2)
+        # Built before the writer opens, so an agent that does not fit the game (a policy
+        # with another action count) leaves no dataset behind.
+        play = AGENTS[agent](names, num_envs, np.random.default_rng(agent_seq), **options)
         with ShardWriter(
             root, frame_shape=FRAME_SHAPE, columns=COLUMNS, shard_size=shard_size, meta=meta
         ) as writer:
             if unflagged:
                 writer.amend_last(truncated=True)
-            start = writer.num_frames
             if start < num_frames:
-                # A resumed recording draws new episodes rather than replaying the first ones.
-                env_seq, agent_seq = np.random.SeedSequence([seed, start]).spawn(2)
-                play = AGENTS[agent](names, num_envs, np.random.default_rng(agent_seq))
                 obs, _ = envs.reset(seed=(env_seq.generate_state(num_envs) >> 1).astype(np.int64))
                 with tqdm(
                     total=num_frames,
@@ -196,7 +238,7 @@ def record_play(
 def _play(
     envs: AtariVectorEnv,
     obs: np.ndarray,
-    play: RandomAgent,
+    play: Agent,
     writer: ShardWriter,
     need: int,
     next_episode: int,
@@ -217,7 +259,7 @@ def _play(
     written = 0
     new_episode = np.ones(envs.num_envs, dtype=bool)
     while written + sum(map(len, running)) < need:
-        actions = play.act(new_episode)
+        actions = play.act(obs[:, 0], new_episode)
         # SameStep autoreset: an env whose episode ended returns its next episode's first frame.
         next_obs, reward, terminal, truncated, _ = envs.step(actions)
         for e, ep in enumerate(running):

@@ -1,0 +1,145 @@
+"""The PPO networks: linear policy and value heads, and the end-to-end baseline's encoder trunk.
+
+The frozen path puts its encoder in the env (``FrozenEncoder``), so the heads read stored
+embeddings. The end-to-end baseline (thesis Fig. 3.6) instead puts a trainable encoder in the
+policy: ``StackedEncoder`` embeds the env's pixel stack into the same (*batch, k * D) layout,
+and policy and value share it as one trunk (RLlib's ``vf_share_layers``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+from hydra.utils import instantiate
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.envs import EnvBase
+from torchrl.modules import ProbabilisticActor, ValueOperator
+
+from navlab.encoders import to_float_image
+
+
+class StackedEncoder(nn.Module):
+    """One trainable encoder applied to each of the last ``num_stack`` observations.
+
+    The frozen path embeds each step's observation (c = the encoder's ``in_channels`` frames)
+    once and stacks the last k embeddings. Here the env stacks k + c - 1 frames instead
+    (``frames_needed``, passed to ``make_env`` as ``frame_stack``) and observation i, oldest
+    first, is frames i .. i + c - 1: the pixels the frozen path's env showed k - 1 - i steps
+    ago. The output has the frozen path's layout. One difference: after a reset ale-py pads
+    the stack with zero frames, where ``FrozenEncoder`` repeats the first embedding. The
+    encoder stays in train mode while it collects too, so one with batch norm would update its
+    statistics there; the baseline's Nature-CNN has none.
+
+    Args:
+        encoder_config: a Hydra node building the encoder (``_target_`` and its arguments,
+            e.g. ``conf/encoder/nature_cnn.yaml``); the module must expose ``in_channels`` and
+            map (N, in_channels, H, W) float in [0, 1] to (N, D). Built randomly initialised.
+        num_stack: observations embedded per step (k, ``env.embedding_stack``).
+    """
+
+    def __init__(self, encoder_config: Mapping[str, Any], *, num_stack: int) -> None:
+        super().__init__()
+        if num_stack < 1:
+            raise ValueError(f"StackedEncoder: num_stack must be >= 1, got {num_stack}")
+        self.config = {"encoder": dict(encoder_config), "num_stack": num_stack}
+        self.encoder = instantiate(self.config["encoder"], _convert_="all")
+        channels = getattr(self.encoder, "in_channels", None)
+        if not isinstance(channels, int):
+            raise ValueError(
+                f"StackedEncoder: encoder {type(self.encoder).__name__} has no int in_channels"
+            )
+        self.num_stack = num_stack
+        self.frames_per_obs = channels
+        self.frames_needed = num_stack + channels - 1
+
+    def forward(self, pixels: torch.Tensor) -> torch.Tensor:
+        """Embeds each observation of the stack and concatenates the embeddings, oldest first.
+
+        Args:
+            pixels: (*batch, k + c - 1, H, W) uint8 (or float in [0, 1]) frames, oldest first.
+
+        Returns:
+            (*batch, k * D) float embeddings.
+        """
+        batch, (frames, h, w) = pixels.shape[:-3], pixels.shape[-3:]
+        if frames != self.frames_needed:
+            raise ValueError(
+                f"StackedEncoder: expected {self.frames_needed} stacked frames "
+                f"({self.num_stack} observations of {self.frames_per_obs}), got {frames}"
+            )
+        flat = to_float_image(pixels.reshape(-1, frames, h, w))
+        c = self.frames_per_obs
+        windows = torch.stack([flat[:, i : i + c] for i in range(self.num_stack)], dim=1)
+        z = self.encoder(windows.reshape(-1, c, h, w))  # (N * k, D)
+        return z.reshape(*batch, -1)
+
+
+def _encoded(trunk: StackedEncoder, pixels_key: str, out_key: str) -> TensorDictModule:
+    return TensorDictModule(trunk, in_keys=[pixels_key], out_keys=[out_key])
+
+
+def make_heads(
+    env: EnvBase,
+    in_key: str = "embedding",
+    *,
+    trunk: StackedEncoder | None = None,
+    pixels_key: str = "pixels",
+) -> tuple[ProbabilisticActor, ValueOperator]:
+    """One linear policy layer and one linear value layer over ``in_key``.
+
+    Args:
+        env: the env whose action spec is ``Categorical`` and whose observation spec holds
+            ``in_key`` (*batch, F) or, with a trunk, ``pixels_key`` (*batch, k + c - 1, H, W).
+        in_key: the embedding the heads read.
+        trunk: None for the frozen path (``in_key`` is an observation); otherwise the
+            trainable encoder that the actor runs first, writing ``in_key`` from
+            ``pixels_key``. The value head reads the ``in_key`` the actor wrote, so a loss
+            must run the actor before the value head (``ClipPPOLoss`` does); a state value
+            on its own needs ``value_network(value, trunk)``.
+
+    Returns:
+        (actor writing ``action`` and its ``action_log_prob``, value writing ``state_value``).
+    """
+    num_actions = env.action_spec.space.n
+    if trunk is None:
+        features = env.observation_spec[in_key].shape[-1]
+    else:
+        frame = env.observation_spec[pixels_key].shape[-3:]
+        with torch.no_grad():
+            features = trunk(torch.zeros((1, *frame), dtype=torch.uint8)).shape[-1]
+    logits = TensorDictModule(
+        nn.Linear(features, num_actions), in_keys=[in_key], out_keys=["logits"]
+    )
+    if trunk is not None:
+        logits = TensorDictSequential(_encoded(trunk, pixels_key, in_key), logits)
+    actor = ProbabilisticActor(
+        logits,
+        in_keys=["logits"],
+        spec=env.full_action_spec["action"],
+        distribution_class=torch.distributions.Categorical,
+        return_log_prob=True,
+    )
+    value = ValueOperator(nn.Linear(features, 1), in_keys=[in_key])
+    return actor, value
+
+
+def value_network(
+    value: ValueOperator,
+    trunk: StackedEncoder | None = None,
+    in_key: str = "embedding",
+    pixels_key: str = "pixels",
+) -> TensorDictModule:
+    """The module that computes ``state_value`` from an observation on its own.
+
+    Args:
+        value: the value head from ``make_heads``.
+        trunk: the trunk given to ``make_heads`` (shared, not copied), or None.
+        in_key: the embedding the value head reads.
+        pixels_key: the trunk's pixel observation.
+    """
+    if trunk is None:
+        return value
+    return TensorDictSequential(_encoded(trunk, pixels_key, in_key), value)
