@@ -32,6 +32,7 @@ test-all: $(STAMP) lint
 	$(BIN)/pytest -m ''
 
 bench: $(STAMP)
+	$(BIN)/pip install -q -e '.[dev,bench]'
 	$(BIN)/python -m benchmarks.run
 
 clean:

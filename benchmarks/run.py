@@ -254,6 +254,15 @@ def rl_env(tmp: Path) -> dict:
     return measure(tmp)
 
 
+@benchmark
+def rl_ppo(tmp: Path) -> dict:
+    """PPO steps/s on a frozen Nature-CNN: navlab, Stable-Baselines3 and the limit
+    (benchmarks/rl_ppo.py)."""
+    from benchmarks.rl_ppo import rl_ppo as measure
+
+    return measure(tmp)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("names", nargs="*", choices=[[], *BENCHMARKS], default=[])

@@ -17,7 +17,7 @@ rl_game: Phoenix                      # a held-out game (thesis test games: Phoe
 # Extra overrides per stage, appended to its command.
 data: [data.shard_size=5000]
 pretrain: [experiment=atari_quickstart]
-rl: [ppo.total_frames=102400]
+rl: [ppo.total_frames=102400, ppo.eval_every=25600]
 
 hydra:
   run:

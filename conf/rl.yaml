@@ -23,7 +23,8 @@ encoder:
     in_channels: ${env.frame_stack}
 seed: 0
 # false: a new run; true: continue the newest run of this task_name that has a checkpoint; a
-# path: continue that run directory. Repeat the run's own settings (they are checked).
+# path: continue that run directory. Repeat the run's own settings (they are checked). With
+# ppo.restart_games_at_checkpoint (the default) it ends as the uninterrupted run would have.
 resume: false
 # Torch threads. One: a batch of num_envs frames gains little from more, and spare torch threads
 # spin against the ALE threads when the cores are busy (2 cores, SpaceInvaders, 8 envs: 1 thread

@@ -13,9 +13,13 @@ import sys
 import warnings
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
+
+if TYPE_CHECKING:
+    from torchrl.envs import EnvBase
 
 CONF = str(Path(__file__).resolve().parent.parent / "conf")
 log = logging.getLogger("navlab")
@@ -266,6 +270,46 @@ def data(cfg: DictConfig) -> None:
     print(f"datasets: {root} ({', '.join(d.games)})")
 
 
+def _rl_env(
+    game: str,
+    *,
+    num_envs: int,
+    seed: int,
+    artifact: str | None,
+    embedding_stack: int,
+    encoder_device: str,
+    **env_kw,
+) -> EnvBase:
+    """One ``navlab-rl`` env: the game's batched env, ending in the ``FrozenEncoder`` of
+    ``artifact`` (None: the pixel stacks an end-to-end trunk reads).
+
+    Module-level, so that a ``functools.partial`` over it pickles into collector workers.
+
+    Args:
+        game: the ``env.game``.
+        num_envs: envs stepped together.
+        seed: seeds them.
+        artifact: an encoder artifact's path, or None.
+        embedding_stack: embeddings the transform stacks.
+        encoder_device: where the frozen encoder runs.
+        **env_kw: the other ``make_env`` arguments.
+    """
+    from torchrl.envs import TransformedEnv
+
+    from navlab.rl import FrozenEncoder, make_env
+
+    base = make_env(game, num_envs=num_envs, seed=seed, **env_kw)
+    if artifact is None:
+        return base
+    try:
+        # Checks the artifact's input shape against the env's pixels before anything trains.
+        encoder = FrozenEncoder(artifact, num_stack=embedding_stack, device=encoder_device)
+        return TransformedEnv(base, encoder)
+    except BaseException:
+        base.close()
+        raise
+
+
 @hydra.main(version_base="1.3", config_path=CONF, config_name="rl")
 @_reports_errors
 def rl(cfg: DictConfig) -> None:
@@ -281,10 +325,9 @@ def rl(cfg: DictConfig) -> None:
             "encoder=e2e (its architecture: encoder@encoder.arch=<conf/encoder option>)"
         )
     import torch
-    from torchrl.envs import TransformedEnv
 
-    from navlab.rl import FrozenEncoder, StackedEncoder, make_env
-    from navlab.rl.ppo import EVAL_STREAM, LAST_CHECKPOINT, derive_seed, ppo_config, train_ppo
+    from navlab.rl import StackedEncoder
+    from navlab.rl.ppo import LAST_CHECKPOINT, ppo_config, train_ppo
     from navlab.storage.atomic import sha256_file
     from navlab.tracking import write_run_manifest
     from navlab.tracking.runs import config_changes
@@ -322,39 +365,38 @@ def rl(cfg: DictConfig) -> None:
         arch = OmegaConf.to_container(cfg.encoder.arch, resolve=True)
         trunk = StackedEncoder(arch, num_stack=e.embedding_stack)
 
-    def build_env(seed: int):
-        base = make_env(
-            e.game,
-            num_envs=e.num_envs,
-            seed=seed,
-            frame_stack=e.frame_stack if trunk is None else trunk.frames_needed,
-            episodic_life=e.episodic_life,
-            reward_clipping=e.reward_clipping,
-            repeat_action_probability=e.repeat_action_probability,
-            max_num_frames_per_episode=e.max_num_frames_per_episode,
-            num_threads=e.num_threads,
-        )
-        if trunk is not None:
-            return base
-        try:
-            # Checks the artifact's input shape against the env's pixels before anything trains.
-            return TransformedEnv(
-                base,
-                FrozenEncoder(artifact, num_stack=e.embedding_stack, device=cfg.encoder.device),
-            )
-        except BaseException:
-            base.close()
-            raise
-
-    env = build_env(cfg.seed)
+    build = functools.partial(
+        _rl_env,
+        e.game,
+        artifact=None if artifact is None else str(artifact),
+        embedding_stack=e.embedding_stack,
+        encoder_device=cfg.encoder.device,
+        frame_stack=e.frame_stack if trunk is None else trunk.frames_needed,
+        episodic_life=e.episodic_life,
+        reward_clipping=e.reward_clipping,
+        **OmegaConf.to_container(e.kwargs, resolve=True),
+    )
+    worker_env = None
+    if ppo.collector == "multi_sync":
+        # train_ppo checks that the workers divide env.num_envs; it seeds each worker's games.
+        per_worker = e.num_envs // ppo.collector_workers
+        worker_env = functools.partial(build, num_envs=per_worker, seed=cfg.seed)
+    env = build(num_envs=e.num_envs, seed=cfg.seed)
     eval_env = None
     try:
         if ppo.eval_every:
-            eval_env = build_env(derive_seed(cfg.seed, EVAL_STREAM))
+            eval_env = build(num_envs=e.num_envs, seed=cfg.seed)  # reseeded per evaluation
         if not resume:
             OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
         summary = train_ppo(
-            env, ppo, run_dir, trunk=trunk, eval_env=eval_env, seed=cfg.seed, resume=resume
+            env,
+            ppo,
+            run_dir,
+            trunk=trunk,
+            eval_env=eval_env,
+            worker_env=worker_env,
+            seed=cfg.seed,
+            resume=resume,
         )
     finally:
         env.close(raise_if_closed=False)

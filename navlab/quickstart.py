@@ -39,68 +39,55 @@ def plan(cfg: DictConfig) -> list[Stage]:
     """The stages of a quickstart config, in order."""
     out, bin_dir = Path(cfg.out), Path(sys.executable).parent
     data_dir = out / "data"
+    games, seed = f"data.games={_listing(cfg.games)}", f"seed={cfg.seed}"
+
+    def command(program: str, log_dir: Path, *args: str) -> list[str]:
+        return [str(bin_dir / program), *args, f"hydra.run.dir={log_dir}"]
+
     stages = [
         Stage(
             "record play data",
-            [
-                str(bin_dir / "navlab-data"),
+            command(
+                "navlab-data",
+                data_dir / "log",
                 f"paths.data_dir={data_dir}",
-                f"data.games={_listing(cfg.games)}",
+                games,
                 f"data.frames_per_game={cfg.frames_per_game}",
-                f"seed={cfg.seed}",
-                f"hydra.run.dir={data_dir / 'log'}",
+                seed,
                 *cfg.data,
-            ],
+            ),
         )
     ]
     for name in cfg.encoders:
         run = out / "pretrain" / name
+        args = (f"objective={name}", f"paths.data_dir={data_dir}", games, seed, *cfg.pretrain)
         stages.append(
             Stage(
                 f"pretrain {name}",
-                [
-                    str(bin_dir / "navlab-pretrain"),
-                    f"objective={name}",
-                    f"paths.data_dir={data_dir}",
-                    f"data.games={_listing(cfg.games)}",
-                    f"seed={cfg.seed}",
-                    f"hydra.run.dir={run}",
-                    *cfg.pretrain,
-                ],
+                command("navlab-pretrain", run, *args),
                 run,
                 "checkpoints/last.ckpt",
             )
         )
     for name in cfg.encoders:
         run = out / "rl" / name
+        artifact = out / "pretrain" / name / "encoder.pt"
+        args = (f"env.game={cfg.rl_game}", f"encoder.artifact={artifact}", seed, *cfg.rl)
         stages.append(
             Stage(
                 f"PPO on {cfg.rl_game} with the {name} encoder",
-                [
-                    str(bin_dir / "navlab-rl"),
-                    f"env.game={cfg.rl_game}",
-                    f"encoder.artifact={out / 'pretrain' / name / 'encoder.pt'}",
-                    f"seed={cfg.seed}",
-                    f"hydra.run.dir={run}",
-                    *cfg.rl,
-                ],
+                command("navlab-rl", run, *args),
                 run,
                 "checkpoints/last.pt",
             )
         )
-    stages.append(
-        Stage(
-            "report",
-            [
-                str(bin_dir / "navlab-figure"),
-                "figure=quickstart",
-                f"runs={out}",
-                f"figure.encoders={_listing(cfg.encoders)}",
-                f"figure.rl_game={cfg.rl_game}",
-                f"hydra.run.dir={out / 'report_log'}",
-            ],
-        )
+    report = (
+        "figure=quickstart",
+        f"runs={out}",
+        f"figure.encoders={_listing(cfg.encoders)}",
+        f"figure.rl_game={cfg.rl_game}",
     )
+    stages.append(Stage("report", command("navlab-figure", out / "report_log", *report)))
     return stages
 
 

@@ -59,6 +59,26 @@ def test_groups_make_anchors_of_one_value_group_one_class():
     assert grouped.item() == pytest.approx(10.0)
 
 
+def test_grouped_triplet_adds_the_cross_task_terms_of_eq_3_4():
+    # Group 0: triplets 0 and 1 (two tasks at one value); triplet 2 alone in group 1.
+    a = torch.tensor([[0.0, 0.0], [3.0, 0.0], [9.0, 9.0]])
+    p = torch.tensor([[0.0, 1.0], [3.0, 1.0], [9.0, 8.0]])
+    n = torch.tensor([[0.0, 2.0], [0.0, 0.5], [9.0, 0.0]])
+    crit = TripletCriterion("triplet", margin=1.0)
+
+    def hinge(i, j):  # anchor i against triplet j's positive and negative, squared L2
+        d_pos, d_neg = (a[i] - p[j]).pow(2).sum(), (a[i] - n[j]).pow(2).sum()
+        return max(float(d_pos - d_neg) + 1.0, 0.0)
+
+    pairs = [(0, 0), (0, 1), (1, 0), (1, 1), (2, 2)]
+    expected = sum(hinge(i, j) for i, j in pairs) / len(pairs)
+    got = crit.score(a, p, n, group=torch.tensor([0, 0, 1]))
+    assert got.item() == pytest.approx(expected)
+    # Only the cross term (0, 1) is violated: 10 - 0.25 + 1 over 5 pairs.
+    assert expected == pytest.approx(10.75 / 5)
+    assert crit.score(a, p, n).item() == 0.0  # without groups: the three own triplets hold
+
+
 def test_vip_criterion_is_the_vip_loss_of_the_four_embeddings():
     from navlab.encoders import NatureCNN
     from navlab.objectives import vip_loss

@@ -58,6 +58,12 @@ def test_sizes_round_total_frames_up_to_whole_batches():
     assert (s.iterations, s.total_frames, s.steps_per_env) == (16, 1024, 16)
     assert s.minibatches_per_epoch == 4
     assert s.gradient_steps == 16 * 4 * 4  # iterations * epochs (default 4) * minibatches
+    assert (s.workers, s.envs_per_worker) == (1, 4)
+    # The single collector ignores collector_workers; multi_sync splits the envs.
+    single = derive_sizes(PPOConfig(frames_per_batch=64, minibatch_size=16, collector_workers=3), 4)
+    assert (single.workers, single.envs_per_worker) == (1, 4)
+    multi = PPOConfig(frames_per_batch=64, minibatch_size=16, collector="multi_sync")
+    assert (derive_sizes(multi, 4).workers, derive_sizes(multi, 4).envs_per_worker) == (2, 2)
 
 
 @pytest.mark.parametrize(
@@ -82,6 +88,9 @@ def test_sizes_count_the_evaluations(every, evaluations):
         ({"epochs": 0}, 2, "must be >= 1"),
         ({"eval_every": -1}, 2, "eval_every must be >= 0"),
         ({"eval_max_steps": 0}, 2, "eval_max_steps >= 1"),
+        ({"collector": "multi"}, 2, "ppo.collector: expected one of ('single', 'multi_sync')"),
+        ({"collector": "multi_sync", "collector_workers": 3}, 4, "(3) must be >= 1 and divide"),
+        ({"collector": "multi_sync", "collector_workers": 0}, 4, "(0) must be >= 1 and divide"),
     ],
 )
 def test_sizes_reject_bad_settings(kw, envs, needle):
@@ -106,11 +115,12 @@ def test_updates_use_stored_embeddings_and_leave_the_encoder_alone(tmp_path):
     cfg = PPOConfig(total_frames=256, vf_clip=10.0, **TINY)
     summary = train_ppo(env, cfg, tmp_path)
     assert summary["frames"] == 256
-    # Spec checks embed one zero frame; otherwise the first reset (2 envs), then one frame per
-    # env step: the PPO epochs (4 iterations of minibatches here) never call the CNN. No Pong
-    # game ends in 128 steps, so no partial reset embeds anything more.
+    # Spec checks embed one zero frame; otherwise three full resets of the 2 envs (the
+    # collector's first, the restart from the run's seed, the restart after the checkpoint at
+    # iteration 2), then one frame per env step: the PPO epochs (4 iterations of minibatches
+    # here) never call the CNN. No Pong game ends in 128 steps, so no partial reset embeds more.
     assert set(embedded[:2]) == {1}
-    assert sum(n for n in embedded if n > 1) == 2 + 256
+    assert sum(n for n in embedded if n > 1) == 3 * 2 + 256
     for k, v in encoder.state_dict().items():
         assert torch.equal(v, before[k]), k
 
@@ -124,7 +134,7 @@ def test_navlab_rl_trains_logs_and_checkpoints(artifacts, tmp_path):
         run,
         "ppo.total_frames=256",
         *(f"ppo.{k}={v}" for k, v in TINY.items()),
-        "env.max_num_frames_per_episode=200",
+        "env.kwargs.max_num_frames_per_episode=200",
     )
     assert out.returncode == 0, out.stderr[-2000:]
     assert f"checkpoint: {run / LAST_CHECKPOINT}" in out.stdout
@@ -148,6 +158,33 @@ def test_navlab_rl_trains_logs_and_checkpoints(artifacts, tmp_path):
     manifest = json.loads((run / "manifest.json").read_text())
     assert manifest["inputs"]["encoder"] == digest
     assert manifest["outputs"]["gradient_steps"] == 4 * 2 * 2
+
+
+def test_navlab_rl_collects_in_worker_processes_with_multi_sync(artifacts, tmp_path):
+    # 2 worker processes with 1 Pong env each; 3 iterations of 64 frames (32 steps per env).
+    run = tmp_path / "run"
+    out = navlab_rl(
+        artifacts[1],
+        run,
+        "ppo.collector=multi_sync",
+        "ppo.collector_workers=2",
+        "ppo.total_frames=192",
+        *(f"ppo.{k}={v}" for k, v in TINY.items()),
+        "env.kwargs.max_num_frames_per_episode=200",
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    with open(run / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["frames"]) for r in rows] == [64, 128, 192]
+    for r in rows:
+        for key in ("train/loss_objective", "train/loss_critic", "train/loss_entropy"):
+            assert math.isfinite(float(r[key])), (key, r)
+    # 96 steps per env, games of at most 50 steps: each worker's env ends at least one.
+    assert sum(int(r["train/episodes"]) for r in rows) >= 2
+    sizes = json.loads((run / "manifest.json").read_text())["outputs"]
+    assert (sizes["workers"], sizes["envs_per_worker"], sizes["frames"]) == (2, 1, 192)
+    ckpt = torch.load(run / LAST_CHECKPOINT, weights_only=True)
+    assert [int(s["step"]) for s in ckpt["optimizer"]["state"].values()] == [3 * 2 * 2] * 4
 
 
 def test_encoder_input_shape_mismatch_fails_before_training(artifacts, tmp_path):

@@ -34,7 +34,7 @@ def test_plan_runs_data_then_each_encoder_then_ppo_then_the_report(cfg, tmp_path
     )
     assert rl_vep.run_dir == tmp_path / "qs" / "rl" / "vep"
     # The preset's extra overrides are appended to their stage.
-    assert stages[1].command[-1] == "experiment=atari_quickstart"
+    assert "experiment=atari_quickstart" in stages[1].command
     assert "data.games=[DemonAttack,SpaceInvaders]" in stages[0].command
 
 

@@ -116,7 +116,7 @@ def test_navlab_rl_e2e_runs_end_to_end(tmp_path):
         f"hydra.run.dir={run}",
         "env.game=Pong",
         "env.num_envs=2",
-        "env.max_num_frames_per_episode=200",
+        "env.kwargs.max_num_frames_per_episode=200",
         "ppo.total_frames=128",
         "ppo.frames_per_batch=64",
         "ppo.minibatch_size=32",
@@ -138,6 +138,32 @@ def test_navlab_rl_e2e_runs_end_to_end(tmp_path):
     manifest = json.loads((run / "manifest.json").read_text())
     assert manifest["inputs"] == {}
     assert manifest["config"]["encoder"]["mode"] == "e2e"
+
+
+def test_navlab_rl_reaches_a_gymnasium_pixel_env(tmp_path):
+    run = tmp_path / "run"
+    out = _navlab(
+        "navlab-rl",
+        "env=catch",
+        "encoder=e2e",
+        "encoder.arch.embedding_dim=8",
+        "env.num_envs=2",
+        "env.kwargs.num_balls=2",
+        f"hydra.run.dir={run}",
+        "ppo.total_frames=64",
+        "ppo.frames_per_batch=32",
+        "ppo.minibatch_size=16",
+        "ppo.epochs=1",
+        "ppo.eval_every=0",
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    with open(run / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    # Two balls of 6 steps each: every env ends a game each 12 steps, with a return in [-2, 2].
+    assert int(rows[-1]["train/episodes"]) > 0
+    assert -2.0 <= float(rows[-1]["train/episode_reward"]) <= 2.0
+    ckpt = torch.load(run / LAST_CHECKPOINT, weights_only=True)
+    assert ckpt["policy"]["module.0.module.1.module.weight"].shape == (3, 8)  # 3 actions, 1 x 8
 
 
 @pytest.mark.parametrize("name", ["e2e", "frozen"])

@@ -8,7 +8,8 @@ from tensordict import TensorDict
 from torchrl.data import Categorical
 from torchrl.envs.utils import check_env_specs, step_mdp
 
-from navlab.rl import BatchedAtariEnv, make_env
+from navlab.encoders import NatureCNN
+from navlab.rl import BatchedAtariEnv, FrozenEncoder, make_env
 from navlab.rl.atari_vector_env import _seeds
 
 # 200 emulator frames = 50 agent steps: Pong episodes end by truncation at steps 49, 99, ...
@@ -163,6 +164,14 @@ def test_make_env_routes_ale_ids():
         env.close()
 
 
+def _steps_since_start(done: torch.Tensor) -> torch.Tensor:
+    """(B, T) bool dones -> (B, T) count of steps in the running episode, this one included."""
+    count = torch.zeros(done.shape, dtype=torch.long)
+    for t in range(done.shape[1]):
+        count[:, t] = 1 + (count[:, t - 1] * ~done[:, t - 1] if t else 0)
+    return count
+
+
 def test_make_env_gymnasium_fallback():
     env = make_env("CartPole-v1", num_envs=2, seed=0)
     assert env.batch_size == torch.Size([2])
@@ -170,14 +179,62 @@ def test_make_env_gymnasium_fallback():
     check_env_specs(env)
     td = env.rollout(300, break_when_any_done=False)
     assert "pixels" not in td and td["observation"].shape == (2, 300, 4)
-    assert td["next", "done"].any()
+    nxt = td["next"]
+    done = nxt["done"][..., 0]
+    assert done.sum() >= 4
+    # CartPole pays 1 per step, so the running return is the step count of the episode.
+    assert torch.equal(nxt["episode_reward"][..., 0], _steps_since_start(done).float())
+    assert torch.equal(nxt["episode_done"], nxt["done"])
+
+
+def _ball_row(frames: torch.Tensor) -> torch.Tensor:
+    """(..., 84, 84) Catch frames -> (...) grid row of the ball (12-pixel cells)."""
+    rows = (frames[..., ::12, ::12] == 255).any(-1)  # (..., 7)
+    assert (rows.sum(-1) == 1).all()
+    return rows.float().argmax(-1)
+
+
+def test_make_env_catch_gives_pixel_stacks_like_ale():
+    env = make_env("navlab/Catch-v0", num_envs=2, seed=0, frame_stack=3)
+    assert env.observation_spec["pixels"].shape == (2, 3, 84, 84)
+    check_env_specs(env)
+    td = _rollout(env, _actions(3, 14, 2))
+    pixels, nxt = td["pixels"], td["next"]
+    assert pixels.dtype == torch.uint8
+    # Every ball lands after 6 steps: +1 or -1 then, the episode ends, 0 elsewhere.
+    done = nxt["done"][..., 0]
+    assert done.nonzero()[:, 1].tolist() == [5, 11, 5, 11]
+    assert torch.equal(nxt["reward"][..., 0].abs(), done.float())
+    assert torch.equal(nxt["episode_reward"], nxt["reward"])  # one reward per episode
+    assert torch.equal(nxt["episode_done"], nxt["done"])
+    # The newest frame's ball falls one row per step; a done step shows the ball landed
+    # (row 6) and the next step starts the next episode (row 0).
+    rows = _ball_row(pixels[:, :, -1])
+    assert rows.tolist() == [[0, 1, 2, 3, 4, 5] * 2 + [0, 1]] * 2
+    assert torch.equal(_ball_row(nxt["pixels"][:, :, -1]), rows + 1)
+    # Oldest first, zeros in front after a reset, as ale-py's stacks.
+    starts = torch.tensor([0, 6, 12])
+    assert (pixels[:, starts, :2] == 0).all()
+    assert (pixels[:, starts + 1, 0] == 0).all() and (pixels[:, starts + 1, 1] > 0).any()
+    live = ~done
+    assert torch.equal(nxt["pixels"][:, :, :2][live], pixels[:, :, 1:][live])
+
+
+def test_frozen_encoder_reads_catch_pixels():
+    torch.manual_seed(0)
+    env = make_env("navlab/Catch-v0", num_envs=2, seed=0).append_transform(
+        FrozenEncoder(NatureCNN(in_channels=1, embedding_dim=8), num_stack=2)
+    )
+    td = env.rollout(7, break_when_any_done=False)
+    assert td["embedding"].shape == (2, 7, 16) and "pixels" not in td
 
 
 @pytest.mark.parametrize(
     ("env_id", "kw", "message"),
     [
         ("NoSuchGame", {}, "'NoSuchGame' is not an ALE game"),
-        ("CartPole-v1", {"frame_stack": 4}, "apply to ALE games only"),
+        ("CartPole-v1", {"frame_stack": 4}, "frame_stack applies to ALE games and grey-image"),
+        ("navlab/Catch-v0", {"episodic_life": True}, "episodic_life applies to ALE games only"),
     ],
 )
 def test_make_env_errors(env_id, kw, message):

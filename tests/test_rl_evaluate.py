@@ -9,7 +9,16 @@ from torchrl.envs import TransformedEnv
 from navlab.encoders import NatureCNN
 from navlab.rl import FrozenEncoder, make_env
 from navlab.rl.evaluate import evaluate_checkpoint, evaluate_policy
-from navlab.rl.ppo import METRICS_FILE, PPOConfig, make_heads, save_checkpoint, train_ppo
+from navlab.rl.ppo import (
+    EVAL_STREAM,
+    METRICS_FILE,
+    TRAIN_STREAM,
+    PPOConfig,
+    derive_seed,
+    make_heads,
+    save_checkpoint,
+    train_ppo,
+)
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -87,3 +96,40 @@ def test_evaluation_needs_an_eval_env(tmp_path):
     cfg = PPOConfig(frames_per_batch=64, minibatch_size=32, eval_every=64)
     with pytest.raises(ValueError, match="ppo.eval_every: evaluation needs an eval_env"):
         train_ppo(_env(), cfg, tmp_path)
+
+
+def test_each_evaluation_and_each_stretch_of_games_is_seeded_from_the_run_seed(
+    tmp_path, monkeypatch
+):
+    # A deterministic policy on Atari scores alike from most starts, so the seeds are
+    # observed where they are set.
+    seeded = []
+    set_seed = TransformedEnv.set_seed
+
+    def record(env, seed=None, static_seed=False):
+        seeded.append((env, seed))
+        return set_seed(env, seed, static_seed)
+
+    monkeypatch.setattr(TransformedEnv, "set_seed", record)
+    env, eval_env = _env(), _env(seed=4)
+    # 3 iterations, a checkpoint after 2, evaluations after 2 (128 frames pass 100) and 3.
+    cfg = PPOConfig(
+        total_frames=192,
+        frames_per_batch=64,
+        minibatch_size=32,
+        epochs=1,
+        checkpoint_every=2,
+        eval_every=100,
+        eval_episodes=1,
+        eval_max_steps=5,
+    )
+    train_ppo(env, cfg, tmp_path, eval_env=eval_env, seed=7)
+    assert [s for e, s in seeded if e is eval_env] == [
+        derive_seed(7, EVAL_STREAM, 2),
+        derive_seed(7, EVAL_STREAM, 3),
+    ]
+    # The games of iterations 1-2 and, after the checkpoint's restart, of iteration 3.
+    assert [s for e, s in seeded if e is env] == [
+        derive_seed(7, TRAIN_STREAM, 0),
+        derive_seed(7, TRAIN_STREAM, 2),
+    ]

@@ -1,4 +1,4 @@
-"""navlab-rl resume: a killed run continues from its checkpoint, deterministically."""
+"""navlab-rl resume: a killed run continues from its checkpoint and ends as the run would have."""
 
 import csv
 import dataclasses
@@ -32,13 +32,13 @@ BIN = Path(sys.executable).parent
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-ITERATIONS = 10
+ITERATIONS = 6
 # 64 frames per iteration, a checkpoint every 2 and an evaluation every 2 (128 frames); with a
 # 200-emulator-frame cap every Pong game ends within 50 steps, so evaluations finish.
 RUN = [
     "env.game=Pong",
     "env.num_envs=2",
-    "env.max_num_frames_per_episode=200",
+    "env.kwargs.max_num_frames_per_episode=200",
     f"ppo.total_frames={64 * ITERATIONS}",
     "ppo.frames_per_batch=64",
     "ppo.minibatch_size=32",
@@ -74,15 +74,31 @@ def _command(artifact, hydra_dir, *extra):
     ]
 
 
+def _start(artifact, hydra_dir, *extra) -> subprocess.Popen:
+    return subprocess.Popen(
+        _command(artifact, hydra_dir, *extra),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _finish(proc: subprocess.Popen) -> str:
+    """Waits for a run; returns its console output."""
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err[-2000:]
+    return out + err
+
+
 def _rows(run: Path) -> list[dict[str, str]]:
     with open(run / METRICS_FILE, newline="") as f:
         return list(csv.DictReader(f))
 
 
-def _kill_after_first_checkpoints(artifact, run: Path) -> int:
+def _kill_after_first_checkpoints(artifact, run: Path, *extra) -> int:
     """Starts a run, SIGKILLs it once it is past its first checkpoint; returns that iteration."""
     proc = subprocess.Popen(
-        _command(artifact, run), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        _command(artifact, run, *extra), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
     checkpoint, deadline = run / LAST_CHECKPOINT, time.monotonic() + 240
     try:
@@ -100,47 +116,62 @@ def _kill_after_first_checkpoints(artifact, run: Path) -> int:
     return torch.load(checkpoint, weights_only=True)["iteration"]
 
 
-def test_killed_run_resumes_once_per_iteration_and_deterministically(artifact, tmp_path):
-    killed = tmp_path / "killed"
-    at = _kill_after_first_checkpoints(artifact, killed)
-    assert 2 <= at < ITERATIONS
-    copies = [tmp_path / "a", tmp_path / "b"]
-    for copy in copies:
-        shutil.copytree(killed, copy)
-    procs = [
-        subprocess.Popen(
-            _command(artifact, tmp_path / f"hydra_{c.name}", f"resume={c}"),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        for c in copies
+def _assert_same_training(a: Path, b: Path) -> None:
+    """Both runs end on the same weights and optimiser state and log the same rows, clocks
+    (wall_s, train/fps) apart."""
+    final = [torch.load(run / LAST_CHECKPOINT, weights_only=True) for run in (a, b)]
+    for part in ("policy", "value"):
+        assert final[0][part].keys() == final[1][part].keys()
+        for key, tensor in final[0][part].items():
+            assert torch.equal(tensor, final[1][part][key]), (part, key)
+    adam = [f["optimizer"] for f in final]
+    assert adam[0]["param_groups"] == adam[1]["param_groups"]
+    assert adam[0]["state"].keys() == adam[1]["state"].keys()
+    for index, state in adam[0]["state"].items():
+        for name in ("step", "exp_avg", "exp_avg_sq"):
+            assert torch.equal(state[name], adam[1]["state"][index][name]), (index, name)
+    clocks = ("wall_s", "train/fps")
+    logged = [
+        [{k: v for k, v in r.items() if k not in clocks} for r in _rows(run)] for run in (a, b)
     ]
-    for copy, proc in zip(copies, procs, strict=True):
-        out, err = proc.communicate(timeout=300)
-        assert proc.returncode == 0, err[-2000:]
-        assert f"resuming {copy}" in out + err
-        assert "start new games" in out + err
-    rows = _rows(copies[0])
+    assert logged[0] == logged[1]
+
+
+@pytest.mark.parametrize(
+    "collector",
+    [
+        [],
+        # 2 worker processes x 1 env: each restart reseeds the workers' envs and torch RNGs.
+        pytest.param(
+            ["ppo.collector=multi_sync", "ppo.collector_workers=2"], marks=pytest.mark.slow
+        ),
+    ],
+    ids=["single", "multi_sync"],
+)
+def test_killed_and_resumed_run_equals_the_uninterrupted_run(artifact, tmp_path, collector):
+    whole = _start(artifact, tmp_path / "whole", *collector)
+    killed = tmp_path / "killed"
+    at = _kill_after_first_checkpoints(artifact, killed, *collector)
+    assert 2 <= at < ITERATIONS
+    out = _finish(_start(artifact, tmp_path / "hydra", f"resume={killed}", *collector))
+    assert f"resuming {killed}" in out
+    assert f"at iteration {at} " in out and "start new games" in out
+    _finish(whole)
+    rows = _rows(killed)
     assert [int(r["iteration"]) for r in rows] == list(range(1, ITERATIONS + 1))
     assert [int(r["frames"]) for r in rows] == [64 * i for i in range(1, ITERATIONS + 1)]
     wall = [float(r["wall_s"]) for r in rows]
     assert all(a < b for a, b in zip(wall, wall[1:], strict=False)), wall  # the clock goes on
     # Evaluations after every second iteration, before and after the resume.
     assert [r["eval/episodes"] for r in rows] == ["", "2"] * (ITERATIONS // 2)
-    final = [torch.load(c / LAST_CHECKPOINT, weights_only=True) for c in copies]
-    assert (final[0]["iteration"], final[0]["frames"]) == (ITERATIONS, 64 * ITERATIONS)
-    for part in ("policy", "value"):
-        for key, tensor in final[0][part].items():
-            assert torch.equal(tensor, final[1][part][key]), (part, key)
-    adam = [f["optimizer"]["state"] for f in final]
-    for index, state in adam[0].items():
-        assert torch.equal(state["exp_avg_sq"], adam[1][index]["exp_avg_sq"])
+    final = torch.load(killed / LAST_CHECKPOINT, weights_only=True)
+    assert (final["iteration"], final["frames"]) == (ITERATIONS, 64 * ITERATIONS)
     # 2 epochs x 2 minibatches per iteration, counted across the resume.
-    assert int(adam[0][0]["step"]) == ITERATIONS * 4
-    clocks = ("wall_s", "train/fps")
-    logged = [[{k: v for k, v in r.items() if k not in clocks} for r in _rows(c)] for c in copies]
-    assert logged[0] == logged[1]
+    assert {int(s["step"]) for s in final["optimizer"]["state"].values()} == {ITERATIONS * 4}
+    # The restarts cut games but leave whole ones: each env's 64 steps between two restarts
+    # hold at least one whole Pong game of at most 50 steps (3 stretches x 2 envs).
+    assert sum(int(r["train/episodes"]) for r in rows) >= ITERATIONS // 2 * 2
+    _assert_same_training(killed, tmp_path / "whole")
 
 
 def test_resume_refuses_changed_settings_and_a_new_run_refuses_the_dir(artifact, tmp_path):
@@ -199,6 +230,36 @@ def test_resumed_trainer_starts_from_the_checkpoint(tmp_path, caplog):
     assert last["wall_s"] > first["wall_s"]
     with pytest.raises(ValueError, match=r"already finished \(3 of 3 iterations\)"):
         train_ppo(_pong_env(), longer, tmp_path, resume=True)
+
+
+@pytest.mark.parametrize("restart", [True, False])
+def test_a_resume_replays_the_uninterrupted_run_only_with_game_restarts(tmp_path, restart):
+    # 4 iterations with a checkpoint after 2: straight through, and as the 2 iterations a
+    # kill after that checkpoint leaves, resumed twice from copies.
+    cfg = PPOConfig(
+        total_frames=256,
+        frames_per_batch=64,
+        minibatch_size=32,
+        epochs=1,
+        checkpoint_every=2,
+        restart_games_at_checkpoint=restart,
+    )
+    train_ppo(_pong_env(), cfg, tmp_path / "whole", seed=5)
+    train_ppo(_pong_env(), dataclasses.replace(cfg, total_frames=128), tmp_path / "half", seed=5)
+    copies = [tmp_path / "a", tmp_path / "b"]
+    for copy in copies:
+        shutil.copytree(tmp_path / "half", copy)
+        torch.manual_seed(123)  # the checkpoint's RNG state replaces this
+        train_ppo(_pong_env(), cfg, copy, seed=5, resume=True)
+    assert [int(r["iteration"]) for r in _rows(copies[0])] == [1, 2, 3, 4]
+    _assert_same_training(*copies)  # either way, a resume is a function of its checkpoint
+    if restart:
+        _assert_same_training(copies[0], tmp_path / "whole")
+    else:
+        # The uninterrupted run's games went on past the checkpoint; the resumed run's restarted.
+        whole = torch.load(tmp_path / "whole" / LAST_CHECKPOINT, weights_only=True)
+        resumed = torch.load(copies[0] / LAST_CHECKPOINT, weights_only=True)
+        assert not torch.equal(whole["value"]["module.weight"], resumed["value"]["module.weight"])
 
 
 def test_load_checkpoint_restores_weights_optimiser_and_rng(tmp_path):

@@ -11,6 +11,8 @@ frame_stack: 1
 embedding_stack: 4
 episodic_life: false
 reward_clipping: true
-repeat_action_probability: 0.0   # sticky actions off, as upstream
-max_num_frames_per_episode: 108000
-num_threads: null   # ALE C++ threads; null = min(num_envs, cores)
+# The env family's own make_env arguments.
+kwargs:
+  repeat_action_probability: 0.0   # sticky actions off, as upstream
+  max_num_frames_per_episode: 108000
+  num_threads: null   # ALE C++ threads; null = min(num_envs, cores)

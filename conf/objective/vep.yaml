@@ -19,6 +19,11 @@ sampler:
   normalize: task
 criterion:
   _target_: navlab.pretrain.TripletCriterion
-  loss: contrastive   # upstream default (pos margin 0, neg margin 1); loss=triplet for eq. 3.1
+  # Thesis text: the standard triplet loss (eq. 3.1), here over every anchor/positive/negative
+  # pairing inside a value group, i.e. with eq. 3.4's cross-task terms. loss=contrastive is the
+  # upstream code's default (pos margin 0, neg margin 1). Measured (100k sticky-fire frames per
+  # game, half an epoch, held-out SpaceInvaders probe R^2): triplet 0.124 / 0.116 (two probe
+  # draws) vs the random encoder's 0.120 / 0.112; contrastive, a whole epoch: 0.074 / 0.076.
+  loss: triplet
   margin: 1.0
   distance: euclidean

@@ -13,7 +13,13 @@ critic_coeff: 1.0         # RLlib's default vf_loss_coeff
 vf_clip: 10.0
 max_grad_norm: 0.5
 normalize_advantage: true
-checkpoint_every: 10
+# 11 x 2500 = 27,500 agent steps per env (8 envs) between checkpoints, more than the 27,000
+# steps of the 108,000-frame cap: every game can finish; only the one each env has in flight
+# at a checkpoint is cut (restart_games_at_checkpoint: see conf/ppo/cpu.yaml).
+checkpoint_every: 11
+restart_games_at_checkpoint: true
+collector: single
+collector_workers: 2
 # Not in the upstream facts: 50 evaluations of 10 games over the run. 27,000 steps are one
 # whole game at the 108,000-frame cap (frame skip 4).
 eval_every: 500000

@@ -1,1 +1,9 @@
-"""Environments and their data builders: ``atari`` (ALE play data), and one subpackage per world."""
+"""Environments and their data builders: ``atari`` (ALE play data), and one subpackage per world.
+
+navlab's own Gymnasium envs register here as ``navlab/<Name>-v0``; their modules load on the
+first ``gymnasium.make``.
+"""
+
+import gymnasium
+
+gymnasium.register(id="navlab/Catch-v0", entry_point="navlab.envs.catch:CatchEnv")

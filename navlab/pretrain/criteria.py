@@ -31,7 +31,10 @@ class TripletCriterion(nn.Module):
 
     ``triplet`` is thesis eq. 3.1; ``contrastive`` (upstream default), ``infonce`` (eq. 3.2) and
     ``snn`` treat anchor i and positive i as one class and every negative as a class of its own.
-    For InfoNCE every negative of the batch serves every anchor.
+    For InfoNCE every negative of the batch serves every anchor. With value groups (VEP), the
+    triplet loss also takes eq. 3.4's cross-task terms: anchor i with the positive and negative
+    of every triplet j of its group, so frames of different tasks at one value are pulled
+    together.
 
     Args:
         loss: one of ``triplet``, ``contrastive``, ``infonce``, ``snn``.
@@ -80,6 +83,11 @@ class TripletCriterion(nn.Module):
         label-based losses (VEP's value groups); by default each triplet is its own class.
         """
         if self.loss == "triplet":
+            if group is not None:
+                # Every (i, j) pair of one group, i == j included: eq. 3.4 in triplet form.
+                g = group.to(anchor.device)
+                i, j = torch.nonzero(g[:, None] == g[None, :], as_tuple=True)
+                anchor, positive, negative = anchor[i], positive[j], negative[j]
             return objectives.triplet_loss(
                 anchor, positive, negative, margin=self.margin, distance=self.distance
             )

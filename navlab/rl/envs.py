@@ -2,18 +2,25 @@
 
 Env families are looked up by id prefix in ``ENV_FAMILIES``; an id with no known prefix is an
 ALE game when it is a bare game name (``"SpaceInvaders"``), and otherwise a Gymnasium id
-(``"CartPole-v1"``) run in Gymnasium's synchronous vector env. Every family's discrete actions
-are ``Categorical`` (an int64 index), so one actor head fits all.
+(``"CartPole-v1"``, navlab's own ``"navlab/Catch-v0"``) run in Gymnasium's synchronous vector
+env, whose grey-image observations become ALE-like ``pixels`` stacks. Every family's discrete
+actions are ``Categorical`` (an int64 index), and every family reports ``episode_reward`` and
+``episode_done``, so one actor head, PPO's logging and ``evaluate_policy`` fit all.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import gymnasium
+import numpy as np
 import torch
-from torchrl.envs import EnvBase, GymWrapper
+from gymnasium.wrappers import FrameStackObservation
+from tensordict import TensorDictBase
+from torchrl.data import Composite
+from torchrl.envs import EnvBase, GymWrapper, RenameTransform, RewardSum, Transform
 
 from navlab.envs.atari.games import rom_id
 from navlab.rl.atari_vector_env import BatchedAtariEnv
@@ -34,33 +41,90 @@ def make_atari_env(game: str, *, seed: int = 0, **kw: Any) -> BatchedAtariEnv:
     return BatchedAtariEnv(name, seed=seed, **kw)
 
 
+def _stack_grey_frames(env: gymnasium.Env, frame_stack: int) -> gymnasium.Env:
+    """Stacks the last ``frame_stack`` frames of a grey-image env; leaves any other env alone."""
+    space = env.observation_space
+    if not (
+        isinstance(space, gymnasium.spaces.Box)
+        and space.dtype == np.uint8
+        and len(space.shape) == 2
+    ):
+        return env
+    # Zeros in front after a reset, as in ale-py's stacks: StackedEncoder sees one layout.
+    return FrameStackObservation(env, frame_stack, padding_type="zero")
+
+
+class _EpisodeDone(Transform):
+    """Copies ``done`` into the ``episode_done`` observation: a Gymnasium episode is one game."""
+
+    def __init__(self) -> None:
+        super().__init__(in_keys=["done"], out_keys=["episode_done"])
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        observation_spec["episode_done"] = self.parent.full_done_spec["done"].clone()
+        return observation_spec
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        done = tensordict_reset.get("done")
+        return tensordict_reset.set("episode_done", torch.zeros_like(done))
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return next_tensordict.set("episode_done", next_tensordict.get("done").clone())
+
+
 def make_gym_env(
     env_id: str,
     *,
     num_envs: int = 8,
     seed: int = 0,
     device: str | torch.device = "cpu",
+    frame_stack: int = 1,
     **kw: Any,
 ) -> EnvBase:
     """Wraps ``num_envs`` copies of a Gymnasium env, stepped in one process.
 
-    Same-step autoreset lets TorchRL see each episode's final observation.
+    Same-step autoreset lets TorchRL see each episode's final observation. A grey-image
+    observation (a 2-D uint8 Box, e.g. ``navlab/Catch-v0``'s) becomes ``pixels``
+    (B, frame_stack, H, W): the last frames, oldest first, with zeros in front after a reset,
+    the layout ``BatchedAtariEnv`` gives pixel policies and ``FrozenEncoder``. Any other
+    observation keeps GymWrapper's name (``observation`` for a Box). ``episode_reward`` and
+    ``episode_done`` (B, 1) mean what they mean in ``BatchedAtariEnv``: the running return,
+    this step's reward included, and whether the game ended at this step.
 
     Args:
-        env_id: a registered Gymnasium id, e.g. ``"CartPole-v1"``.
+        env_id: a registered Gymnasium id, e.g. ``"CartPole-v1"`` or ``"navlab/Catch-v0"``.
         num_envs: copies in the vector env.
         seed: seeds the copies.
         device: where the output tensors live.
+        frame_stack: frames per ``pixels`` observation; must be 1 for other observations.
         **kw: keyword arguments of the Gymnasium env.
+
+    Raises:
+        ValueError: ``frame_stack`` != 1 and the observation is not a grey image.
     """
     vec = gymnasium.make_vec(
         env_id,
         num_envs=num_envs,
         vectorization_mode="sync",
         vector_kwargs={"autoreset_mode": gymnasium.vector.AutoresetMode.SAME_STEP},
+        wrappers=[partial(_stack_grey_frames, frame_stack=frame_stack)],
         **kw,
     )
+    pixels = isinstance(vec.envs[0], FrameStackObservation)
+    if frame_stack != 1 and not pixels:
+        space = vec.single_observation_space
+        vec.close()
+        raise ValueError(
+            f"make_env({env_id!r}): frame_stack applies to ALE games and grey-image "
+            f"observations (a 2-D uint8 Box) only, got frame_stack={frame_stack} for {space}"
+        )
     env = GymWrapper(vec, device=device, categorical_action_encoding=True)
+    if pixels:
+        env = env.append_transform(RenameTransform(["observation"], ["pixels"]))
+    env = env.append_transform(RewardSum(in_keys=["reward"], out_keys=["episode_reward"]))
+    env = env.append_transform(_EpisodeDone())
     env.set_seed(seed)
     return env
 
@@ -96,7 +160,8 @@ def make_env(
             Gymnasium id.
         num_envs: environments stepped together (the env's batch size).
         seed: seeds the environments.
-        frame_stack: frames per pixel observation (ALE only; others refuse != 1).
+        frame_stack: frames per pixel observation (ALE games and grey-image Gymnasium envs;
+            others refuse != 1).
         episodic_life: a life loss ends the RL episode (ALE only; others refuse True).
         reward_clipping: clip rewards to their sign (ALE only; Gymnasium envs ignore it).
         device: where the output tensors live.
@@ -108,7 +173,8 @@ def make_env(
 
     Raises:
         ValueError: ``env_id`` is neither an ALE game nor a registered Gymnasium id, or an
-            ALE-only argument is set for a Gymnasium env.
+            ALE-only argument is set for a Gymnasium env (``frame_stack`` != 1 is one unless
+            the env's observation is a grey image).
     """
     common = {"num_envs": num_envs, "seed": seed, "device": device, **kw}
     pixels = {
@@ -128,9 +194,6 @@ def make_env(
             f"make_env: env_id {env_id!r} is not an ALE game ('ALE/<Game>-v5' or a bare name "
             f"like 'SpaceInvaders'), a prefix in {sorted(ENV_FAMILIES)}, or a Gymnasium id: {exc}"
         ) from None
-    if frame_stack != 1 or episodic_life:
-        raise ValueError(
-            f"make_env({env_id!r}): frame_stack and episodic_life apply to ALE games only, "
-            f"got frame_stack={frame_stack}, episodic_life={episodic_life}"
-        )
-    return make_gym_env(env_id, **common)
+    if episodic_life:
+        raise ValueError(f"make_env({env_id!r}): episodic_life applies to ALE games only")
+    return make_gym_env(env_id, frame_stack=frame_stack, **common)

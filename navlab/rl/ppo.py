@@ -7,12 +7,19 @@ update. End-to-end path (``trunk``): the env hands pixel stacks and a trainable
 ``StackedEncoder`` in front of the heads learns with them (thesis Fig. 3.6's baseline).
 
 Resuming (``resume=True``) continues from ``checkpoints/last.pt``: weights, optimiser, torch's
-RNG, the frame and iteration counters, the wall clock and ``metrics.csv``. The games do not
+RNG, the frame and iteration counters, the wall clock and ``metrics.csv``. The games cannot
 continue: ale-py 0.12's vector env (``ale_py._ale_py.ALEVectorInterface``) cannot save or
 restore emulator state, so the resumed envs start new games, reseeded with
-``derive_seed(seed, TRAIN_STREAM, iteration)``. A resumed run is therefore a pure function of
-its checkpoint and seed (two resumes of one checkpoint agree), though not the run that an
-uninterrupted process would have made.
+``derive_seed(seed, TRAIN_STREAM, iteration)``. With ``restart_games_at_checkpoint`` the
+training protocol itself does the same right after every checkpoint, so a resumed run replays
+exactly what the uninterrupted one does (only the clocks differ); without it the games run
+across checkpoints and a resumed run is a pure function of its checkpoint and seed (two
+resumes of one checkpoint agree) but not the uninterrupted run. Cutting the games between two
+batches leaves the advantages right: each batch already had GAE, bootstrapped from the value
+of its last next-observation.
+
+Every evaluation reseeds the evaluation env from ``derive_seed(seed, EVAL_STREAM, iteration)``,
+so it does not depend on the evaluations before it.
 """
 
 from __future__ import annotations
@@ -21,7 +28,7 @@ import csv
 import logging
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import IO, Any
@@ -31,11 +38,12 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
-from torchrl.collectors import Collector
+from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
 from torchrl.envs import EnvBase
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
+from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from navlab.rl.evaluate import evaluate_policy
 from navlab.rl.networks import StackedEncoder, make_heads, value_network
@@ -57,8 +65,9 @@ COLUMNS = (
     "eval/episode_reward",
     "eval/episodes",
 )
-# Seed streams of derive_seed: the training envs after a resume, the evaluation env.
+# Seed streams of derive_seed: the training envs' games, the evaluation env.
 TRAIN_STREAM, EVAL_STREAM = 0, 1
+COLLECTORS = ("single", "multi_sync")
 
 
 @dataclass(frozen=True)
@@ -80,6 +89,16 @@ class PPOConfig:
         max_grad_norm: gradient norm clip.
         normalize_advantage: standardise advantages per minibatch.
         checkpoint_every: iterations between checkpoints (one is always written at the end).
+        restart_games_at_checkpoint: after each checkpoint, start new games from
+            ``derive_seed(seed, TRAIN_STREAM, iteration)`` as a resume must, so that a resumed
+            run equals the uninterrupted one (module docstring). The cost: each env's game in
+            flight at a checkpoint ends unfinished (its steps still train; it is not counted in
+            ``train/episodes``), and a game longer than ``checkpoint_every * steps_per_env``
+            steps never finishes.
+        collector: ``"single"``: one process steps the batched env; ``"multi_sync"``:
+            TorchRL's ``MultiSyncCollector``, ``collector_workers`` processes that each step
+            their own ``num_envs / collector_workers`` envs, gathered into one batch.
+        collector_workers: processes of the ``multi_sync`` collector.
         eval_every: env steps between deterministic evaluations (after the iteration whose
             frames reach the next multiple, and always after the last); 0: none.
         eval_episodes: games an evaluation finishes; their mean raw return is logged.
@@ -101,6 +120,9 @@ class PPOConfig:
     max_grad_norm: float = 0.5
     normalize_advantage: bool = True
     checkpoint_every: int = 10
+    restart_games_at_checkpoint: bool = True
+    collector: str = "single"
+    collector_workers: int = 2
     eval_every: int = 0
     eval_episodes: int = 8
     eval_max_steps: int = 27_000
@@ -126,6 +148,8 @@ class PPOSizes:
     num_envs: int
     frames_per_batch: int
     steps_per_env: int
+    workers: int
+    envs_per_worker: int
     minibatch_size: int
     minibatches_per_epoch: int
     epochs: int
@@ -146,7 +170,8 @@ def derive_sizes(cfg: PPOConfig, num_envs: int) -> PPOSizes:
         The sizes; ``total_frames`` is ``cfg.total_frames`` rounded up to whole batches.
 
     Raises:
-        ValueError: a size is not positive or does not divide the one above it.
+        ValueError: a size is not positive or does not divide the one above it, or an unknown
+            collector.
     """
     fpb, mb = cfg.frames_per_batch, cfg.minibatch_size
     if min(cfg.total_frames, fpb, mb, cfg.epochs, cfg.checkpoint_every, num_envs) < 1:
@@ -165,11 +190,20 @@ def derive_sizes(cfg: PPOConfig, num_envs: int) -> PPOSizes:
             "ppo: eval_every must be >= 0 (0: no evaluation) and eval_episodes, eval_max_steps "
             f">= 1, got {cfg.eval_every}, {cfg.eval_episodes}, {cfg.eval_max_steps}"
         )
+    if cfg.collector not in COLLECTORS:
+        raise ValueError(f"ppo.collector: expected one of {COLLECTORS}, got {cfg.collector!r}")
+    workers = cfg.collector_workers if cfg.collector == "multi_sync" else 1
+    if workers < 1 or num_envs % workers:
+        raise ValueError(
+            f"ppo.collector_workers ({workers}) must be >= 1 and divide env.num_envs ({num_envs})"
+        )
     iterations = math.ceil(cfg.total_frames / fpb)
     return PPOSizes(
         num_envs=num_envs,
         frames_per_batch=fpb,
         steps_per_env=fpb // num_envs,
+        workers=workers,
+        envs_per_worker=num_envs // workers,
         minibatch_size=mb,
         minibatches_per_epoch=fpb // mb,
         epochs=cfg.epochs,
@@ -326,9 +360,11 @@ def _add_state_values(value_net: TensorDictModule, batch: TensorDictBase, chunk:
 
 
 def _evaluate(
-    env: EnvBase, actor: nn.Module, cfg: PPOConfig, iteration: int
+    env: EnvBase, actor: nn.Module, cfg: PPOConfig, iteration: int, seed: int
 ) -> dict[str, float | int | str]:
-    """The ``eval/`` columns of one evaluation; one that runs out of steps is logged, not fatal."""
+    """The ``eval/`` columns of the evaluation after ``iteration``, on games seeded from
+    (``seed``, ``iteration``); one that runs out of steps is logged, not fatal."""
+    env.set_seed(derive_seed(seed, EVAL_STREAM, iteration))
     returns = evaluate_policy(
         env,
         actor,
@@ -349,6 +385,49 @@ def _evaluate(
         "eval/episode_reward": float(np.mean(returns)) if returns else "",
         "eval/episodes": len(returns),
     }
+
+
+def _make_collector(
+    env: EnvBase,
+    worker_env: Callable[[], EnvBase] | None,
+    actor: nn.Module,
+    cfg: PPOConfig,
+    sizes: PPOSizes,
+    frames_left: int,
+) -> Collector | MultiSyncCollector:
+    """The ``cfg.collector`` that collects the run's remaining ``frames_left`` steps."""
+    common = {"frames_per_batch": sizes.frames_per_batch, "total_frames": frames_left}
+    if cfg.collector == "single":
+        # The policy keeps no recurrent state or init flags to track.
+        return Collector(env, actor, **common, auto_register_policy_transforms=False)
+    if worker_env is None:
+        raise ValueError("ppo.collector=multi_sync: train_ppo needs worker_env, an env factory")
+    return MultiSyncCollector(
+        [worker_env] * sizes.workers,
+        actor,
+        **common,
+        cat_results=0,  # workers' (E, T) batches -> (W * E, T), the single collector's layout
+        use_buffers=True,
+        # Otherwise it lowers this process's torch threads by the worker count.
+        num_threads=torch.get_num_threads(),
+        # Workers act on a private copy of the weights, replaced only between batches
+        # (update_policy_weights_), never by an optimiser step in the middle of a rollout.
+        weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
+    )
+
+
+def _restart_games(collector: Collector | MultiSyncCollector, seed: int, iteration: int) -> int:
+    """Starts new games in every env, seeded from (``seed``, ``iteration``); returns the seed.
+
+    ``MultiSyncCollector.set_seed`` also reseeds each worker's torch RNG (its action samples)
+    and resets the workers; ``Collector.set_seed`` only seeds the env, and the actions come
+    from this process's RNG, which the checkpoint holds.
+    """
+    reseed = derive_seed(seed, TRAIN_STREAM, iteration)
+    collector.set_seed(reseed)
+    if isinstance(collector, Collector):
+        collector.reset()
+    return reseed
 
 
 def _clocks(done: dict[str, Any], elapsed: float, eval_s: float) -> dict[str, float]:
@@ -378,6 +457,7 @@ def train_ppo(
     in_key: str = "embedding",
     trunk: StackedEncoder | None = None,
     eval_env: EnvBase | None = None,
+    worker_env: Callable[[], EnvBase] | None = None,
     seed: int = 0,
     resume: bool = False,
 ) -> dict[str, object]:
@@ -391,16 +471,21 @@ def train_ppo(
 
     Args:
         env: a batched env (batch size ``[num_envs]``) with a ``Categorical`` action and an
-            ``in_key`` observation (or, with a trunk, the ``pixels`` stack it reads); seeded by
-            the caller, as is torch.
+            ``in_key`` observation (or, with a trunk, the ``pixels`` stack it reads). The
+            single collector steps it; with ``collector=multi_sync`` only its specs and its
+            env count are read. Its games are seeded here, from ``seed``; torch is seeded by
+            the caller.
         cfg: the hyperparameters.
         run_dir: where the metrics and checkpoint go.
         in_key: the embedding the heads read.
         trunk: None for the frozen path; otherwise the encoder trained end to end in front of
             both heads (``navlab.rl.networks.make_heads``).
-        eval_env: an env like ``env`` (another seed) for the evaluations; needed when
-            ``cfg.eval_every`` is set. Seeded once by the caller: each evaluation resets it.
-        seed: the run's seed; a resumed run reseeds ``env`` from it (module docstring).
+        eval_env: an env like ``env`` for the evaluations; needed when ``cfg.eval_every`` is
+            set. Each evaluation reseeds and resets it.
+        worker_env: for ``collector=multi_sync``: a picklable factory of one worker's env, like
+            ``env`` with ``num_envs / collector_workers`` envs; each worker process calls it.
+        seed: the run's seed: the games of the iterations after iteration i (0 at the start,
+            then each checkpoint or resume) start from ``derive_seed(seed, TRAIN_STREAM, i)``.
         resume: continue from ``run_dir/checkpoints/last.pt`` instead of starting anew.
 
     Returns:
@@ -409,8 +494,8 @@ def train_ppo(
         and the metrics and checkpoint paths.
 
     Raises:
-        ValueError: ``eval_every`` without an ``eval_env``, or a checkpoint that does not fit
-            (``resume``).
+        ValueError: ``eval_every`` without an ``eval_env``, ``multi_sync`` without a
+            ``worker_env``, or a checkpoint that does not fit (``resume``).
     """
     run_dir = Path(run_dir)
     sizes = derive_sizes(cfg, env.batch_size[0])
@@ -439,17 +524,6 @@ def train_ppo(
     if resume:
         done = load_checkpoint(checkpoint, actor, value, optim)
         _check_resumable(done, sizes, checkpoint)
-        reseed = derive_seed(seed, TRAIN_STREAM, done["iteration"])
-        env.set_seed(reseed)
-        log.info(
-            "resuming from %s at iteration %d (%d frames); ale-py cannot restore emulator "
-            "state, so the %d envs start new games (seed %d)",
-            checkpoint,
-            done["iteration"],
-            done["frames"],
-            sizes.num_envs,
-            reseed,
-        )
     buffer = ReplayBuffer(
         storage=LazyTensorStorage(sizes.frames_per_batch),
         sampler=SamplerWithoutReplacement(),
@@ -466,14 +540,18 @@ def train_ppo(
     start = time.perf_counter()
     eval_s = 0.0  # this process's time in evaluations
     try:
-        collector = Collector(
-            env,
-            actor,
-            frames_per_batch=sizes.frames_per_batch,
-            total_frames=sizes.total_frames - frames,
-            # The policy keeps no recurrent state or init flags to track.
-            auto_register_policy_transforms=False,
-        )
+        collector = _make_collector(env, worker_env, actor, cfg, sizes, sizes.total_frames - frames)
+        reseed = _restart_games(collector, seed, iteration)
+        if resume:
+            log.info(
+                "resuming from %s at iteration %d (%d frames); ale-py cannot restore emulator "
+                "state, so the %d envs start new games (seed %d)",
+                checkpoint,
+                iteration,
+                frames,
+                sizes.num_envs,
+                reseed,
+            )
         for batch in collector:  # (B, T)
             iteration += 1
             frames += batch.numel()
@@ -493,6 +571,8 @@ def train_ppo(
                 optim.step()
                 for k in LOSS_KEYS:
                     totals[k] += losses[k].item()
+            if isinstance(collector, MultiSyncCollector):
+                collector.update_policy_weights_()
             row: dict[str, float | int | str] = {
                 "iteration": iteration,
                 "frames": frames,
@@ -502,7 +582,7 @@ def train_ppo(
             }
             if _evaluates(iteration, cfg, sizes.iterations):
                 began = time.perf_counter()
-                row.update(_evaluate(eval_env, actor, cfg, iteration))
+                row.update(_evaluate(eval_env, actor, cfg, iteration, seed))
                 eval_s += time.perf_counter() - began
                 last_eval = row["eval/episode_reward"]
             clocks = _clocks(done, time.perf_counter() - start, eval_s)
@@ -526,6 +606,9 @@ def train_ppo(
                 save_checkpoint(
                     checkpoint, actor, value, optim, frames, iteration, **clocks, trunk=trunk
                 )
+                if cfg.restart_games_at_checkpoint:
+                    # What a resume from this checkpoint does, so that it replays this run.
+                    _restart_games(collector, seed, iteration)
     finally:
         metrics.close()
         if collector is not None:
