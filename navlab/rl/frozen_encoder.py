@@ -6,7 +6,7 @@ import os
 from collections.abc import Sequence
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import EnvBase, Transform
@@ -182,3 +182,26 @@ class FrozenEncoder(Transform):
         z = z.reshape(*pixels.shape[:-3], 1, -1)
         self._stack = torch.cat([self._stack[..., 1:, :], z], dim=-2)
         return self._output(next_tensordict)
+
+    def advance(self, pixels: torch.Tensor, reset: torch.Tensor) -> TensorDictBase:
+        """Feeds one step of ``pixels`` from outside an env, exactly as the env hooks would.
+
+        The stacks shift by one embedding; then the envs flagged in ``reset`` (all of them
+        on the first call) start a fresh stack of ``num_stack`` copies, as after an env reset.
+
+        Args:
+            pixels: (N, C, H, W) this step's observations.
+            reset: (N,) bool, the observation starts an episode.
+
+        Returns:
+            A tensordict of batch size (N,) holding ``out_key`` (N, num_stack * D).
+        """
+
+        def frames() -> TensorDict:
+            return TensorDict({self.in_key: pixels}, batch_size=pixels.shape[:1])
+
+        out = None if self._stack is None else self._step(TensorDict(), frames())
+        if out is None or reset.any():
+            mask = TensorDict({"_reset": reset[:, None]}, batch_size=pixels.shape[:1])
+            out = self._reset(mask, frames())
+        return out

@@ -23,7 +23,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from omegaconf import OmegaConf
-from tensordict import TensorDict
 from torch import nn
 from torchrl.envs import TransformedEnv
 from torchrl.modules import ProbabilisticActor
@@ -221,11 +220,9 @@ class PolicyAgent:
         self.policy, self.num_envs, self.epsilon = policy, num_envs, epsilon
         self.num_actions = len(action_names)
         self.generator = torch.Generator().manual_seed(int(rng.integers(2**63)))
-        # Rolling embedding stack, updated through the transform's own step/reset hooks so
-        # that it is exactly the training one.
+        # The training env's own transform keeps the rolling embedding stack.
         self.stack = FrozenEncoder(policy.encoder, num_stack=policy.embedding_stack)
         self.frames = torch.zeros((num_envs, policy.frame_stack, *FRAME_SHAPE), dtype=torch.uint8)
-        self.started = False
 
     def log_probs(self, obs: np.ndarray, new_episode: np.ndarray) -> torch.Tensor:
         """Advances the stacks by one step; returns the policy's (num_envs, A) log-probabilities.
@@ -240,15 +237,7 @@ class PolicyAgent:
         new = torch.from_numpy(np.asarray(new_episode, dtype=bool))
         kept = torch.where(new[:, None, None, None], 0, self.frames[:, 1:])
         self.frames = torch.cat([kept, frame], dim=1)  # (N, frame_stack, 84, 84)
-
-        def td(**items: torch.Tensor) -> TensorDict:
-            return TensorDict(items, batch_size=[self.num_envs])
-
-        out = self.stack._step(td(), td(pixels=self.frames)) if self.started else None
-        if out is None or new.any():
-            # A reset overwrites the reset envs' stacks (all of them before the first step).
-            out = self.stack._reset(td(_reset=new[:, None]), td(pixels=self.frames))
-        self.started = True
+        out = self.stack.advance(self.frames, new)
         with torch.no_grad():
             # torch's Categorical stores its logits normalised: they are log-probabilities.
             return self.policy.actor.get_dist(out).logits
