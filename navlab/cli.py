@@ -313,9 +313,16 @@ def _streetlearn_convert(cfg: DictConfig) -> dict[str, str]:
 
 def _fpv_bev(cfg: DictConfig) -> dict[str, str]:
     """``data=fpv_bev``: FPV/BEV samples of the procedural town, one dataset per split."""
+    from navlab.envs.pointnav import check_unseen_towns
     from navlab.envs.pointnav.dataset import record_fpv_bev
 
     d = cfg.data
+    town_kwargs = OmegaConf.to_container(d.town, resolve=True)
+    for split, seeds in d.towns.items():
+        if split != "train":
+            check_unseen_towns(
+                list(d.towns.train), list(seeds), radius=d.unseen_radius, town_kwargs=town_kwargs
+            )
     return {
         split: str(
             record_fpv_bev(
@@ -328,7 +335,7 @@ def _fpv_bev(cfg: DictConfig) -> dict[str, str]:
                 bev_size=d.bev_size,
                 bev_metres=d.bev_metres,
                 episode_s=d.episode_s,
-                town_kwargs=OmegaConf.to_container(d.town, resolve=True),
+                town_kwargs=town_kwargs,
                 shard_size=d.shard_size,
             )
         )

@@ -201,12 +201,12 @@ def test_bad_args(tmp_path, change, match):
     assert not (tmp_path / "x").exists()
 
 
-def test_navlab_data_fpv_bev_writes_a_dataset_per_split(tmp_path):
+def navlab_data_fpv_bev(tmp_path, towns):
     import subprocess
     import sys
     from pathlib import Path
 
-    out = subprocess.run(
+    return subprocess.run(
         [
             str(Path(sys.executable).parent / "navlab-data"),
             "data=fpv_bev",
@@ -217,15 +217,27 @@ def test_navlab_data_fpv_bev_writes_a_dataset_per_split(tmp_path):
             "data.bev_size=16",
             "data.town.size=[3,3]",
             "data.town.tile_m=12.0",
-            "data.towns={train: [0, 1], heldout: [9]}",
+            f"data.towns={towns}",
         ],
         capture_output=True,
         text=True,
         timeout=300,
     )
+
+
+def test_navlab_data_fpv_bev_writes_a_dataset_per_split(tmp_path):
+    out = navlab_data_fpv_bev(tmp_path, "{train: [0, 1], heldout: [4]}")
     assert out.returncode == 0, out.stderr[-2000:]
     train = FrameDataset(tmp_path / "fpv_bev" / "train")
     heldout = FrameDataset(tmp_path / "fpv_bev" / "heldout")
     assert len(train) == len(heldout) == 40
     assert set(np.unique(train.column("town"))) <= {0, 1}
-    assert set(np.unique(heldout.column("town"))) == {9}
+    assert set(np.unique(heldout.column("town"))) == {4}
+
+
+def test_navlab_data_fpv_bev_refuses_a_heldout_town_that_is_not_unseen(tmp_path):
+    # 3x3 town 9 repeats a tile neighbourhood of towns 0 and 1 (check_unseen_towns).
+    out = navlab_data_fpv_bev(tmp_path, "{train: [0, 1], heldout: [9]}")
+    assert out.returncode != 0
+    assert "towns.heldout" in out.stderr and "seed 9" in out.stderr
+    assert not (tmp_path / "fpv_bev").exists()

@@ -9,7 +9,15 @@ from collections import deque
 import numpy as np
 import pytest
 
-from navlab.envs.pointnav import Town, Weather, layout_class, make_town, render_bev, render_fpv
+from navlab.envs.pointnav import (
+    Town,
+    Weather,
+    check_unseen_towns,
+    layout_class,
+    make_town,
+    render_bev,
+    render_fpv,
+)
 from navlab.envs.pointnav.town import (
     DEAD_END,
     INTERSECTION,
@@ -308,3 +316,22 @@ def test_bad_arguments_raise_one_line_errors():
         with pytest.raises(ValueError, match=match) as info:
             call()
         assert "\n" not in str(info.value)
+
+
+def test_heldout_towns_share_no_tile_neighbourhood_with_training_towns():
+    train, heldout = range(8), [100, 101]  # conf/data/fpv_bev.yaml's towns
+    check_unseen_towns(train, heldout)
+    seen = set().union(*(make_town(s).patterns(1) for s in train))
+    for seed in heldout:
+        assert not make_town(seed).patterns(1) & seen
+    # Tiny towns repeat their neighbourhoods: the check refuses them and counts the windows.
+    small = {"size": (2, 2)}
+    shared = len(
+        make_town(100, **small).patterns(1)
+        & set().union(*(make_town(s, **small).patterns(1) for s in range(20)))
+    )
+    assert shared > 0
+    with pytest.raises(ValueError, match=f"seed 100: {shared} shared windows"):
+        check_unseen_towns(range(20), [100], town_kwargs=small)
+    with pytest.raises(ValueError, match=r"seeds \[2\] are in both"):
+        check_unseen_towns([1, 2], [2])

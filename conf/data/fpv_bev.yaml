@@ -8,6 +8,9 @@ root: ${paths.data_dir}/fpv_bev
 towns:
   train: [0, 1, 2, 3, 4, 5, 6, 7]
   heldout: [100, 101]
+# Every split but train must be an unseen town: no (2r+1)^2 window of road tiles (r = unseen_radius)
+# of its towns occurs in a training town (navlab-data refuses it otherwise).
+unseen_radius: 1
 frames_per_split: 20000
 expert_fraction: 0.5   # share of episodes on expert routes; the rest are random trajectories
 fpv_size: 84

@@ -33,6 +33,7 @@ from navlab.envs.pointnav.town import (
     ROAD_CLASSES,
     Town,
     Weather,
+    check_unseen_towns,
     layout_class,
     make_town,
 )
@@ -49,6 +50,7 @@ __all__ = [
     "astar",
     "bev_goal_cell",
     "camera_due",
+    "check_unseen_towns",
     "drive",
     "follow",
     "layout_class",

@@ -28,7 +28,9 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import deque
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -253,6 +255,51 @@ class Town:
         k = 2 * radius + 1
         return frozenset(
             padded[iy : iy + k, ix : ix + k].tobytes() for iy in range(ny) for ix in range(nx)
+        )
+
+
+def check_unseen_towns(
+    train_seeds: Sequence[int],
+    heldout_seeds: Sequence[int],
+    *,
+    radius: int = 1,
+    town_kwargs: Mapping[str, Any] | None = None,
+) -> None:
+    """Refuses held-out towns that reuse a tile neighbourhood of a training town.
+
+    A held-out town is a true unseen test only if none of its ``(2 radius + 1)^2`` windows of
+    road openings (:meth:`Town.patterns`) occurs in any training town: each tile's road layout
+    together with its neighbours' is new. With radius 1, eight 8x8 training towns (seeds 0-7)
+    and held-out seeds 100-103 share no window.
+
+    Args:
+        train_seeds: the training towns' seeds.
+        heldout_seeds: the held-out towns' seeds.
+        radius: neighbourhood radius in tiles (0 compares single tiles' opening masks, which
+            any two towns of some size share).
+        town_kwargs: the other ``make_town`` arguments both splits use.
+
+    Raises:
+        ValueError: a held-out seed is also a training seed, or a held-out town shares
+            windows with the training towns (the message names the seeds and counts).
+    """
+    kwargs = dict(town_kwargs or {})
+    both = sorted(set(train_seeds) & set(heldout_seeds))
+    if both:
+        raise ValueError(f"towns: seeds {both} are in both the training and the held-out towns")
+    seen: set[bytes] = set()
+    for seed in train_seeds:
+        seen |= make_town(seed, **kwargs).patterns(radius)
+    clashes = {}
+    for seed in heldout_seeds:
+        shared = len(make_town(seed, **kwargs).patterns(radius) & seen)
+        if shared:
+            clashes[seed] = shared
+    if clashes:
+        listed = ", ".join(f"seed {s}: {n}" for s, n in clashes.items())
+        raise ValueError(
+            f"towns.heldout: towns reuse radius-{radius} tile neighbourhoods of the training "
+            f"towns ({listed} shared windows); pick other held-out seeds"
         )
 
 
