@@ -10,3 +10,4 @@ gymnasium.register(id="navlab/Catch-v0", entry_point="navlab.envs.catch:CatchEnv
 gymnasium.register(
     id="navlab/StreetLearn-v0", entry_point="navlab.envs.streetlearn.env:StreetLearnEnv"
 )
+gymnasium.register(id="navlab/PointNav-v0", entry_point="navlab.envs.pointnav.env:PointNavEnv")
