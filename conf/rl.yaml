@@ -12,6 +12,8 @@ defaults:
   # navlab-pretrain refuses encoder=frozen|e2e, and navlab-rl refuses every other name.
   - optional encoder: frozen
   - encoder@encoder.arch: nature_cnn   # encoder=e2e's architecture
+  # ASC/TSC (thesis eqs. 2.7-2.8) on the frozen embeddings: none | asc | tsc | asc_tsc
+  - robustness: none
   - hydra: default
   - _self_
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -67,6 +67,16 @@ class PlayFrames:
             out[sel] = self.datasets[g].stacked(indices[sel] - self.offsets[g], k=k)
         return out.reshape(len(indices), -1, *shape[-2:])
 
+    def gather(self, column: str, indices: np.ndarray) -> np.ndarray:
+        """Returns (N, *shape) values of the per-frame ``column`` at the global ``indices`` (N,)."""
+        which = np.searchsorted(self.offsets, indices, side="right") - 1
+        like = self.datasets[0].column(column)
+        out = np.empty((len(indices), *like.shape[1:]), dtype=like.dtype)
+        for g in np.unique(which):
+            sel = which == g
+            out[sel] = self.datasets[g].column(column)[indices[sel] - self.offsets[g]]
+        return out
+
     @property
     def content_hash(self) -> str:
         """A hash over the member datasets' content hashes, in order."""
@@ -82,7 +92,9 @@ class SampledBatches(Dataset):
     That makes a run reproducible whatever the number of workers, and lets a resumed run
     continue with exactly the batches it would have seen. Index arrays under the sampler's
     ``frame_keys`` become uint8 frame stacks (B, frame_stack, H, W); any other entry (labels,
-    rewards) becomes a tensor as it is.
+    rewards) becomes a tensor as it is. ``columns`` adds per-frame dataset columns read at one
+    frame key's indices: ``{"target": ("bev", "anchor")}`` puts the anchors' BEVs under
+    ``"target"``, (B, 1, H, W) for a 2-D column (a channel axis added), (B, *shape) otherwise.
 
     Args:
         frames: the frame source.
@@ -90,24 +102,53 @@ class SampledBatches(Dataset):
         batch_size: samples per batch.
         frame_stack: frames per observation (channels of the encoder input).
         seed: base seed.
+        columns: batch key -> (dataset column, sampler frame key).
+
+    Raises:
+        ValueError: a column's frame key is not one of the sampler's, its batch key is, or a
+            dataset lacks the column.
     """
 
     def __init__(
-        self, frames: PlayFrames, sampler, *, batch_size: int, frame_stack: int, seed: int
+        self,
+        frames: PlayFrames,
+        sampler,
+        *,
+        batch_size: int,
+        frame_stack: int,
+        seed: int,
+        columns: Mapping[str, tuple[str, str]] | None = None,
     ) -> None:
         self.frames, self.sampler = frames, sampler
         self.batch_size, self.frame_stack, self.seed = batch_size, frame_stack, seed
+        self.columns = dict(columns or {})
+        keys = tuple(sampler.frame_keys)
+        for name, (column, key) in self.columns.items():
+            where = f"data.datamodule.columns.{name}"
+            if key not in keys:
+                raise ValueError(f"{where}: frame key {key!r} is not one of the sampler's {keys}")
+            if name in keys:
+                raise ValueError(f"{where}: the batch key {name!r} is already a frame key")
+            for d in frames.datasets:
+                if column not in d.column_names:
+                    raise ValueError(f"{where}: {d.root} has no column {column!r}")
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         """Returns batch ``i``."""
         drawn = self.sampler.sample(np.random.default_rng([self.seed, i]), self.batch_size)
         k = self.frame_stack
-        return {
+        batch = {
             key: torch.from_numpy(
                 self.frames.stacked(v, k) if key in self.sampler.frame_keys else np.asarray(v)
             )
             for key, v in drawn.items()
         }
+        for name, (column, key) in self.columns.items():
+            if name in batch:
+                raise ValueError(f"data.datamodule.columns.{name}: the sampler also draws {name!r}")
+            values = self.frames.gather(column, drawn[key])
+            batch[name] = torch.from_numpy(values[:, None] if values.ndim == 3 else values)
+        return batch
 
 
 class EpochBatches(Sampler[int]):
@@ -148,6 +189,8 @@ class AtariPlayDataModule(L.LightningDataModule):
         seed: fixes the split and every batch.
         batches_per_epoch: default: train frames // batch_size (one pass over the data).
         val_batches: validation batches (fixed across the run).
+        columns: per-frame columns to add to each batch, batch key -> (column, frame key), as
+            :class:`SampledBatches` takes them.
     """
 
     record_hint = "record it first: navlab-data data.games=[{name}]"
@@ -165,6 +208,7 @@ class AtariPlayDataModule(L.LightningDataModule):
         seed: int = 0,
         batches_per_epoch: int | None = None,
         val_batches: int = 8,
+        columns: Mapping[str, Sequence[str]] | None = None,
     ) -> None:
         super().__init__()
         if not games:
@@ -176,6 +220,13 @@ class AtariPlayDataModule(L.LightningDataModule):
         self.batch_size, self.val_fraction = batch_size, val_fraction
         self.num_workers, self.seed = num_workers, seed
         self.batches_per_epoch, self.val_batches = batches_per_epoch, val_batches
+        self.columns: dict[str, tuple[str, str]] = {}
+        for name, pair in (columns or {}).items():
+            if isinstance(pair, str) or len(pair) != 2:
+                raise ValueError(
+                    f"data.datamodule.columns.{name}: expected [column, frame key], got {pair!r}"
+                )
+            self.columns[str(name)] = (str(pair[0]), str(pair[1]))
         self.frames: PlayFrames | None = None
         self.train_set: SampledBatches | None = None
 
@@ -213,7 +264,9 @@ class AtariPlayDataModule(L.LightningDataModule):
         frames = self.prepare()
         train, val = self.split()
         n_train = int((train.ends - train.starts).sum())
-        common = dict(batch_size=self.batch_size, frame_stack=self.frame_stack)
+        common = dict(
+            batch_size=self.batch_size, frame_stack=self.frame_stack, columns=self.columns
+        )
         self.train_set = SampledBatches(frames, self.make_sampler(train), seed=self.seed, **common)
         per_epoch = self.batches_per_epoch or max(1, n_train // self.batch_size)
         self.train_order = EpochBatches(per_epoch)

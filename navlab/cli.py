@@ -19,6 +19,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 if TYPE_CHECKING:
+    import torch
     from torchrl.envs import EnvBase
 
 CONF = str(Path(__file__).resolve().parent.parent / "conf")
@@ -35,7 +36,15 @@ def _reports_errors(app: Callable[[DictConfig], None]) -> Callable[[DictConfig],
     def run(cfg: DictConfig) -> None:
         try:
             app(cfg)
-        except (ValueError, FileNotFoundError, FileExistsError, KeyError) as err:
+        except (
+            ValueError,
+            FileNotFoundError,
+            FileExistsError,
+            KeyError,
+            ImportError,
+            ConnectionError,
+            TimeoutError,
+        ) as err:
             if os.environ.get("NAVLAB_TRACEBACK"):
                 raise
             message = err.args[0] if isinstance(err, KeyError) and err.args else err
@@ -183,14 +192,21 @@ def pretrain(cfg: DictConfig) -> None:
     _setup(cfg.threads)
     run_dir, resume = _run_dir(cfg, LAST_CHECKPOINT)
     L.seed_everything(cfg.seed, workers=True)
+    if cfg.objective.name == "mdn_rnn":
+        _pretrain_memory(cfg, run_dir, resume)
+        return
+    encoder = _pretrain_encoder(cfg)
+    criterion = instantiate(cfg.objective.criterion)
     module = EncoderPretrainModule(
-        instantiate(cfg.encoder),
-        instantiate(cfg.objective.criterion),
+        encoder,
+        criterion,
         instantiate(cfg.optimizer),
         lr_final_factor=cfg.lr_final_factor,
+        freeze_encoder=cfg.objective.get("freeze_encoder", False),
     )
+    bev_probe = cfg.data.get("bev_probe")
     datamodule, dataset_hash, sizes, probe = None, None, {}, {}
-    if cfg.objective.train or (cfg.probe.enabled and cfg.probe.games is None):
+    if cfg.objective.train or (cfg.probe.enabled and (bev_probe or cfg.probe.games is None)):
         datamodule = instantiate(cfg.data.datamodule)
         dataset_hash = datamodule.prepare().content_hash
     if cfg.objective.train:
@@ -205,7 +221,10 @@ def pretrain(cfg: DictConfig) -> None:
     diff = check_artifact(
         module.encoder, artifact, in_channels=cfg.encoder.in_channels, seed=cfg.seed
     )
-    if cfg.probe.enabled:
+    heads = _save_heads(criterion, run_dir, dataset_hash)
+    if cfg.probe.enabled and bev_probe:
+        probe = _bev_probe(cfg, module.encoder, heads, run_dir, dataset_hash)
+    elif cfg.probe.enabled:
         probe = _probe(cfg, artifact, datamodule, run_dir)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
     write_run_manifest(
@@ -213,10 +232,144 @@ def pretrain(cfg: DictConfig) -> None:
         task="pretrain",
         config=OmegaConf.to_container(cfg, resolve=True),
         inputs={"dataset": dataset_hash} if dataset_hash else {},
-        outputs={"encoder": str(artifact), "reload_max_abs_diff": diff, **sizes, "probe": probe},
+        outputs={
+            "encoder": str(artifact),
+            **{name: str(path) for name, (path, _) in heads.items()},
+            "reload_max_abs_diff": diff,
+            **sizes,
+            "probe": probe,
+        },
     )
     print(f"encoder: {artifact} (reloaded with load_encoder: max |embedding diff| = {diff:g})")
+    for name, (path, _) in heads.items():
+        print(f"{name + ':':<9}{path}")
     print(f"logs:    {run_dir}")
+
+
+def _pretrain_encoder(cfg: DictConfig) -> torch.nn.Module:
+    """The encoder to pretrain: ``cfg.encoder`` built fresh, or with ``encoder=artifact`` an
+    earlier run's ``encoder.pt`` (for a decoder-only fit); ``cfg.encoder`` then becomes the
+    artifact's own config, so the run's encoder.pt rebuilds like the original."""
+    from hydra.utils import instantiate
+
+    from navlab.encoders import load_encoder, read_artifact
+
+    if "artifact" not in cfg.encoder:
+        return instantiate(cfg.encoder)
+    if OmegaConf.is_missing(cfg.encoder, "artifact"):
+        raise ValueError("encoder.artifact: required with encoder=artifact, e.g. .../encoder.pt")
+    path = Path(cfg.encoder.artifact)
+    if not path.is_file():
+        raise FileNotFoundError(f"encoder.artifact: no encoder artifact at {path}")
+    stored = read_artifact(path)["config"]
+    channels = stored.get("in_channels", cfg.data.channels)
+    if channels != cfg.data.channels:
+        raise ValueError(
+            f"encoder.artifact: {path} takes {channels} channels, data={cfg.data.channels}"
+        )
+    OmegaConf.update(cfg, "encoder", stored, merge=False, force_add=True)
+    OmegaConf.update(cfg, "encoder.in_channels", channels, force_add=True)
+    return load_encoder(path)
+
+
+def _save_heads(
+    criterion: torch.nn.Module, run_dir: Path, dataset_hash: str | None
+) -> dict[str, tuple[Path, torch.nn.Module]]:
+    """Writes the criterion's heads beside encoder.pt: ``decoder.pt`` (embedding -> BEV logits,
+    for planning and the BEV probe) and ``classifier.pt`` (embedding -> road-class logits)."""
+    from navlab.encoders import save_encoder
+
+    heads = {}
+    if hasattr(criterion, "bev_head"):
+        heads["decoder"] = criterion.bev_head()
+    if hasattr(criterion, "classifier_head"):
+        heads["classifier"] = criterion.classifier_head()
+    return {
+        name: (save_encoder(run_dir / f"{name}.pt", h, h.config, dataset_hash=dataset_hash), h)
+        for name, h in heads.items()
+    }
+
+
+def _bev_probe(
+    cfg: DictConfig,
+    encoder: torch.nn.Module,
+    heads: dict[str, tuple[Path, torch.nn.Module]],
+    run_dir: Path,
+    dataset_hash: str | None,
+) -> dict:
+    """``data.bev_probe``: the BEV world model's held-out evaluation (thesis Fig. 2.5) and the
+    ASC anchors (``anchors.pt``, eq. 2.7) from the training split's labelled frames."""
+    import numpy as np
+
+    from navlab.probes.bev_eval import evaluate_bev, write_bev_report
+    from navlab.rl.robustness import build_anchors, save_anchors
+    from navlab.storage import FrameDataset
+
+    p = cfg.data.bev_probe
+    root = Path(cfg.data.root)
+    train = FrameDataset(root / p.train_split)
+    held_out = FrameDataset(root / p.split)
+    rng = np.random.default_rng(cfg.seed)
+    pool = np.sort(rng.permutation(len(train))[: p.anchor_pool])
+    asc = build_anchors(encoder, train, pool, per_class=p.anchors_per_class, seed=cfg.seed)
+    save_anchors(run_dir / "anchors.pt", asc, dataset_hash=dataset_hash)
+    result = evaluate_bev(
+        encoder,
+        train,
+        held_out,
+        asc,
+        decoder=heads.get("decoder", (None, None))[1],
+        classifier=heads.get("classifier", (None, None))[1],
+        max_frames=p.max_frames,
+        seed=cfg.seed,
+    )
+    title = f"{cfg.objective.name} on {p.split} ({cfg.data.root})"
+    report = write_bev_report(run_dir / "bev_probe", result, title=title)
+    print(report.read_text())
+    print(f"anchors: {run_dir / 'anchors.pt'} ({asc.num_anchors} labelled embeddings)")
+    return result
+
+
+def _pretrain_memory(cfg: DictConfig, run_dir: Path, resume: bool) -> None:
+    """``objective=mdn_rnn``: the memory model (thesis eqs. 2.5-2.6) on a frozen encoder's
+    embedded sequences (``data=embedded_sequences``); writes ``memory.pt``."""
+    from hydra.utils import instantiate
+
+    from navlab.encoders import save_encoder
+    from navlab.pretrain import MemoryPretrainModule
+    from navlab.tracking import write_run_manifest
+
+    datamodule = instantiate(cfg.data.datamodule)
+    frames = datamodule.prepare()
+    memory = OmegaConf.to_container(cfg.objective.memory, resolve=True)
+    if memory["latent_dim"] is None:
+        memory["latent_dim"] = frames.dim
+    elif memory["latent_dim"] != frames.dim:
+        raise ValueError(
+            f"objective.memory.latent_dim: {memory['latent_dim']}, but the encoder "
+            f"{cfg.data.encoder_artifact} embeds to {frames.dim} (leave it null)"
+        )
+    module = MemoryPretrainModule(
+        instantiate(memory), instantiate(cfg.optimizer), lr_final_factor=cfg.lr_final_factor
+    )
+    sizes = _fit(cfg, module, datamodule, run_dir, resume)
+    artifact = save_encoder(
+        run_dir / "memory.pt",
+        module.memory,
+        memory,
+        dataset_hash=frames.content_hash,
+        metadata={"objective": "mdn_rnn", "seed": cfg.seed, "encoder": cfg.data.encoder_artifact},
+    )
+    OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
+    write_run_manifest(
+        run_dir,
+        task="pretrain",
+        config=OmegaConf.to_container(cfg, resolve=True),
+        inputs={"embedded_sequences": frames.content_hash},
+        outputs={"memory": str(artifact), **sizes},
+    )
+    print(f"memory model: {artifact}")
+    print(f"logs:         {run_dir}")
 
 
 def _atari_play(cfg: DictConfig) -> dict[str, str]:
@@ -343,6 +496,52 @@ def _fpv_bev(cfg: DictConfig) -> dict[str, str]:
     }
 
 
+def _carla_fpv_bev(cfg: DictConfig) -> dict[str, str]:
+    """``data=carla_fpv_bev``: FPV/BEV samples recorded in CARLA, one dataset per split."""
+    from navlab.envs.pointnav.carla_source import record_carla_fpv_bev
+
+    d = cfg.data
+    return {
+        split: str(
+            record_carla_fpv_bev(
+                Path(d.root) / split,
+                num_frames=d.frames_per_split,
+                host=d.host,
+                port=d.port,
+                town=list(towns),
+                seed=cfg.seed,
+                fpv_size=d.fpv_size,
+                bev_size=d.bev_size,
+                bev_metres=d.bev_metres,
+                camera_height_m=d.camera_height_m,
+                fov_deg=d.fov_deg,
+                bev_fov_deg=d.bev_fov_deg,
+                weather_randomise=d.weather,
+                traffic_vehicles=d.traffic.vehicles,
+                traffic_walkers=d.traffic.walkers,
+                expert_fraction=d.expert_fraction,
+                episode_s=d.episode_s,
+                episodes_per_town=d.episodes_per_town,
+                ego_blueprint=d.ego_blueprint,
+                fps=d.fps,
+                tm_port=d.tm_port,
+                timeout_s=d.timeout_s,
+                shard_size=d.shard_size,
+            )
+        )
+        for split, towns in d.towns.items()
+    }
+
+
+def _embedded_sequences(cfg: DictConfig) -> dict[str, str]:
+    """``data=embedded_sequences``: embeds the recordings once with the frozen encoder, filling
+    the cache that ``navlab-pretrain objective=mdn_rnn`` reads."""
+    from hydra.utils import instantiate
+
+    frames = instantiate(cfg.data.datamodule).prepare()
+    return {"embeddings": f"{cfg.data.datamodule.cache_dir} ({len(frames.z)} frames)"}
+
+
 # data=<option> -> builder returning {dataset name: path}.
 DATA_BUILDERS: dict[str, Callable[[DictConfig], dict[str, str]]] = {
     "atari_play": _atari_play,
@@ -351,6 +550,8 @@ DATA_BUILDERS: dict[str, Callable[[DictConfig], dict[str, str]]] = {
     "synthetic_city": _synthetic_city,
     "streetlearn_convert": _streetlearn_convert,
     "fpv_bev": _fpv_bev,
+    "carla_fpv_bev": _carla_fpv_bev,
+    "embedded_sequences": _embedded_sequences,
 }
 
 
@@ -393,6 +594,7 @@ def _rl_env(
     embedding_stack: int,
     encoder_device: str,
     extra_keys: tuple[str, ...] = (),
+    robustness: dict | None = None,
     **env_kw,
 ) -> EnvBase:
     """One ``navlab-rl`` env: the game's batched env, ending in the ``FrozenEncoder`` of
@@ -408,9 +610,11 @@ def _rl_env(
         embedding_stack: embeddings the transform stacks.
         encoder_device: where the frozen encoder runs.
         extra_keys: observation vectors the frozen encoder appends to its embeddings.
+        robustness: ``make_robustness`` arguments (ASC/TSC after the frozen encoder), or None.
         **env_kw: the other ``make_env`` arguments.
     """
     from navlab.rl import FrozenEncoder, make_env
+    from navlab.rl.robustness import make_robustness
 
     base = make_env(game, num_envs=num_envs, seed=seed, **env_kw)
     if artifact is None:
@@ -420,7 +624,9 @@ def _rl_env(
         encoder = FrozenEncoder(
             artifact, num_stack=embedding_stack, extra_keys=extra_keys, device=encoder_device
         )
-        return base.append_transform(encoder)
+        env = base.append_transform(encoder)
+        checks = make_robustness(**robustness) if robustness else None
+        return env if checks is None else env.append_transform(checks)
     except BaseException:
         base.close()
         raise
@@ -474,6 +680,19 @@ def rl(cfg: DictConfig) -> None:
     elif cfg.encoder.device != "cpu":
         raise ValueError(f"encoder.device: encoder=e2e trains on the cpu, got {cfg.encoder.device}")
     ppo = ppo_config(OmegaConf.to_container(cfg.ppo, resolve=True))
+    r = cfg.robustness
+    if r.mode != "none" and mode == "e2e":
+        raise ValueError(f"robustness={r.mode}: ASC/TSC check a frozen encoder's embeddings")
+    robustness = {
+        "mode": r.mode,
+        # A path left ??? reaches make_robustness as None, whose error names the key.
+        "anchors_path": None if OmegaConf.is_missing(r, "anchors") else r.anchors,
+        "memory_path": None if OmegaConf.is_missing(r, "memory") else r.memory,
+        "rho": r.rho,
+        "confidence": r.confidence,
+        "metric": r.metric,
+        "frame_key": r.frame_key,
+    }
     torch.manual_seed(cfg.seed)
     e = cfg.env
     trunk = None
@@ -494,6 +713,7 @@ def rl(cfg: DictConfig) -> None:
         embedding_stack=e.embedding_stack,
         encoder_device=cfg.encoder.device,
         extra_keys=extra_keys,
+        robustness=robustness,
         frame_stack=e.frame_stack if trunk is None else trunk.frames_needed,
         episodic_life=e.episodic_life,
         reward_clipping=e.reward_clipping,
@@ -541,6 +761,63 @@ def rl(cfg: DictConfig) -> None:
         print(f"evaluation: mean return {summary['eval/episode_reward']} (last, deterministic)")
     print(f"metrics:    {summary['metrics']}")
     print(f"checkpoint: {summary['checkpoint']}")
+
+
+@hydra.main(version_base="1.3", config_path=CONF, config_name="plan")
+@_reports_errors
+def plan(cfg: DictConfig) -> None:
+    """``navlab-plan``: A* over the reconstructed (or true) BEV in navlab/PointNav-v0; reports
+    the success rate and writes ``metrics.json``."""
+    from navlab.encoders import load_encoder
+    from navlab.envs.pointnav.env import PointNavEnv
+    from navlab.envs.pointnav.navigate import (
+        PlannerSettings,
+        ReconstructedBEV,
+        ground_truth_bev,
+        navigate,
+    )
+    from navlab.storage import atomic_write_json
+    from navlab.storage.atomic import sha256_file
+    from navlab.tracking import write_run_manifest
+
+    _setup(cfg.threads)
+    p = OmegaConf.to_container(cfg.planner, resolve=True)
+    threshold = p.pop("threshold")
+    kwargs = OmegaConf.to_container(cfg.env.kwargs, resolve=True)
+    env = PointNavEnv(**kwargs)
+    settings = PlannerSettings(**p)
+    inputs = {}
+    if cfg.bev == "ground_truth":
+        source = ground_truth_bev
+    elif cfg.bev == "reconstruction":
+        if OmegaConf.is_missing(cfg.encoder, "artifact"):
+            raise ValueError("encoder.artifact: required for bev=reconstruction")
+        artifact = Path(cfg.encoder.artifact)
+        decoder = Path(cfg.encoder.decoder or artifact.parent / "decoder.pt")
+        for key, path in (("encoder.artifact", artifact), ("encoder.decoder", decoder)):
+            if not path.is_file():
+                raise FileNotFoundError(f"{key}: no file at {path}")
+        source = ReconstructedBEV(load_encoder(artifact), load_encoder(decoder), threshold)
+        inputs = {"encoder": sha256_file(artifact), "decoder": sha256_file(decoder)}
+    else:
+        raise ValueError(f"bev: expected reconstruction or ground_truth, got {cfg.bev!r}")
+    result = navigate(env, source, episodes=cfg.episodes, seed=cfg.seed, settings=settings)
+    run_dir = Path(cfg.paths.output_dir)
+    atomic_write_json(run_dir / "metrics.json", result)
+    summary = {k: v for k, v in result.items() if k != "episodes"}
+    write_run_manifest(
+        run_dir,
+        task="plan",
+        config=OmegaConf.to_container(cfg, resolve=True),
+        inputs=inputs,
+        outputs=summary,
+    )
+    print(
+        f"planning ({cfg.bev} BEV, {cfg.episodes} episodes): success rate "
+        f"{summary['success_rate']:.2f}, collisions {summary['collision_rate']:.2f}, "
+        f"route reached {summary['mean_reward']:.2f}, {summary['plan_ms']:.1f} ms per step"
+    )
+    print(f"metrics: {run_dir / 'metrics.json'}")
 
 
 @hydra.main(version_base="1.3", config_path=CONF, config_name="figure")

@@ -24,48 +24,81 @@ def test_every_experiment_composes_and_resolves(compose_cfg, name):
     assert cfg != base
 
 
-@pytest.mark.parametrize("name", group_options("encoder"))
+# Published encoders take RGB only (navlab/encoders/published.py).
+RGB_ONLY = {"clip_rn50", "r3m", "mvp", "vc1"}
+
+
+# encoder=artifact loads an earlier run's encoder.pt (tests/test_bev_pipeline.py).
+@pytest.mark.parametrize("name", [n for n in group_options("encoder") if n != "artifact"])
 def test_every_encoder_instantiates_with_data_channels(compose_cfg, name):
-    cfg = compose_cfg("pretrain", [f"encoder={name}"])
+    rgb = ["data=streetlearn_play"] if name in RGB_ONLY else []
+    cfg = compose_cfg("pretrain", [f"encoder={name}", *rgb])
     encoder = instantiate(cfg.encoder)
-    assert cfg.encoder.in_channels == cfg.data.datamodule.frame_stack
+    assert cfg.encoder.in_channels == cfg.data.channels
     x = torch.rand(2, cfg.encoder.in_channels, 84, 84)
     assert encoder(x).shape == (2, cfg.encoder.embedding_dim)
 
 
-@pytest.mark.parametrize("name", group_options("objective"))
+# The BEV world model's objectives read data=fpv_bev's columns; mdn_rnn trains the memory model.
+BEV_OBJECTIVES = {"bev_cr", "vae", "bev_classifier", "bev_decoder"}
+FRAME_OBJECTIVES = [name for name in group_options("objective") if name != "mdn_rnn"]
+
+
+@pytest.mark.parametrize("name", FRAME_OBJECTIVES)
 def test_every_objective_scores_a_batch_its_sampler_draws(compose_cfg, name):
     import numpy as np
 
     from navlab.encoders import NatureCNN
     from navlab.samplers import PlayIndex
 
-    cfg = compose_cfg("pretrain", [f"objective={name}"])
+    bev = ["data=fpv_bev"] if name in BEV_OBJECTIVES else []
+    cfg = compose_cfg("pretrain", [f"objective={name}", *bev])
     reward = (np.arange(200) % 9 == 0).astype(np.float32)
     index = PlayIndex.from_episodes([0, 60, 120], [60, 120, 200], task=[0, 1, 1], reward=reward)
     sampler = instantiate(cfg.objective.sampler)(index)
     drawn = sampler.sample(np.random.default_rng(0), 4)
     assert set(sampler.frame_keys) <= set(drawn)
     g = torch.Generator().manual_seed(0)
+    channels = cfg.data.channels if bev else 1
     batch = {
-        k: torch.randint(0, 256, (4, 1, 84, 84), generator=g, dtype=torch.uint8)
+        k: torch.randint(0, 256, (4, channels, 84, 84), generator=g, dtype=torch.uint8)
         if k in sampler.frame_keys
         else torch.from_numpy(np.asarray(v))
         for k, v in drawn.items()
     }
-    terms = instantiate(cfg.objective.criterion)(NatureCNN(in_channels=1, embedding_dim=8), batch)
+    size = cfg.data.get("bev_size")
+    fake_columns = {
+        "bev": lambda: torch.randint(0, 2, (4, 1, size, size), generator=g, dtype=torch.uint8),
+        "road_class": lambda: torch.randint(0, 6, (4,), generator=g),
+    }
+    for key, (column, frame_key) in cfg.objective.get("columns", {}).items():
+        assert frame_key in sampler.frame_keys
+        batch[key] = fake_columns[column]()
+    encoder = NatureCNN(in_channels=channels, embedding_dim=cfg.encoder.embedding_dim)
+    terms = instantiate(cfg.objective.criterion)(encoder, batch)
     assert torch.isfinite(terms["loss"])
+
+
+def test_the_memory_objective_builds_the_upstream_mdn_rnn(compose_cfg):
+    cfg = compose_cfg(
+        "pretrain", ["objective=mdn_rnn", "data=embedded_sequences", "data.encoder_artifact=e.pt"]
+    )
+    memory = instantiate(cfg.objective.memory, latent_dim=32)
+    assert (memory.latent_dim, memory.action_dim, memory.hidden_dim) == (32, 2, 256)
+    assert memory.num_gaussians == 5
 
 
 @pytest.mark.parametrize("name", group_options("data"))
 def test_every_data_option_has_a_builder_and_loadable_ones_a_datamodule(compose_cfg, name):
     from navlab.cli import DATA_BUILDERS
 
-    built = compose_cfg("data", [f"data={name}"])
+    # Embedded sequences are embedded by an encoder the user names.
+    needs = ["data.encoder_artifact=encoder.pt"] if name == "embedded_sequences" else []
+    built = compose_cfg("data", [f"data={name}", *needs])
     assert name in DATA_BUILDERS
     if "datamodule" not in built.data:  # a generator or converter: navlab-pretrain reads no such
         return
-    cfg = compose_cfg("pretrain", [f"data={name}"])
+    cfg = compose_cfg("pretrain", [f"data={name}", *needs])
     dm = instantiate(cfg.data.datamodule)
     assert dm.batch_size == cfg.data.datamodule.batch_size
     assert built.data.root == cfg.data.root

@@ -108,6 +108,8 @@ def test_reconstructed_bev_thresholds_the_decoded_probabilities():
     encoder = nn.Sequential(nn.Flatten(), nn.LazyLinear(4))
     bev = ReconstructedBEV(encoder, _Oracle(grid), threshold=0.5)
     obs = {"pixels": np.zeros((6, 6, 3), np.uint8)}
-    assert np.array_equal(bev(obs, None), grid)
+    assert np.array_equal(bev(obs, None, S), grid)
+    with pytest.raises(ValueError, match=r"planner.bev_size: the BEV is \(8, 8\)"):
+        plan_velocity(bev(obs, None, S), (1.0, 0.0), S, ROBOT)
     with pytest.raises(ValueError, match="planner.threshold"):
         ReconstructedBEV(encoder, _Oracle(grid), threshold=1.0)

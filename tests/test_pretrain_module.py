@@ -20,7 +20,7 @@ class _Batches(torch.utils.data.Dataset):
         return len(self.images)
 
     def __getitem__(self, i):
-        return {"image": self.images[i], "target": self.targets[i].to(torch.uint8)}
+        return {"anchor": self.images[i], "target": self.targets[i].to(torch.uint8)}
 
 
 def _fit(module, steps):

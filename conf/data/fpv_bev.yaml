@@ -21,3 +21,27 @@ town:                 # make_town arguments (navlab/envs/pointnav/town.py)
   size: [8, 8]        # tiles east-west, north-south
   tile_m: 20.0
 shard_size: 10000
+# Loading (navlab-pretrain): an observation is one RGB FPV view (frame_stack 1), channels 3.
+channels: 3
+datamodule:
+  _target_: datamodules.fpv_bev.FPVBEVDataModule
+  root: ${..root}
+  games: [train]            # the splits to train on (keys of data.towns)
+  frame_stack: 1
+  batch_size: 32
+  val_fraction: 0.1
+  num_workers: 0
+  seed: ${seed}
+  sampler: ${objective.sampler}
+  # Per-frame columns the objective reads (its `columns` node), e.g. target: [bev, anchor].
+  columns: ${oc.select:objective.columns,null}
+# After pretraining (probe.enabled): the per-class table of thesis Fig. 2.5 on the held-out towns
+# (bev_probe.md/.json: accuracy by nearest anchor, by the reconstruction's nearest class prototype
+# or the classifier head, and the reconstruction's IoU/MSE/CE), and anchors.pt, the labelled ASC
+# anchors (eq. 2.7) for navlab-rl robustness=asc|asc_tsc.
+bev_probe:
+  split: heldout
+  train_split: train
+  max_frames: 2000
+  anchor_pool: 20000       # training frames the anchors are drawn from
+  anchors_per_class: 240   # the thesis: 1439 anchors over six classes

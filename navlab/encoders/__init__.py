@@ -15,6 +15,7 @@ from navlab.encoders.bev_decoder import BEVDecoder
 from navlab.encoders.image import to_float_image
 from navlab.encoders.mdn_rnn import MDNRNN, mixture_mean
 from navlab.encoders.nature_cnn import LAYOUTS, NatureCNN
+from navlab.encoders.published import CLIPResNetEncoder, R3MEncoder, ViTMAEEncoder
 from navlab.encoders.resnet import ResNetEncoder
 
 __all__ = [
@@ -23,8 +24,11 @@ __all__ = [
     "MDNRNN",
     "ArtifactError",
     "BEVDecoder",
+    "CLIPResNetEncoder",
     "NatureCNN",
+    "R3MEncoder",
     "ResNetEncoder",
+    "ViTMAEEncoder",
     "load_encoder",
     "mixture_mean",
     "read_artifact",

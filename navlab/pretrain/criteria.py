@@ -137,24 +137,3 @@ class VIPCriterion(nn.Module):
             reward=None if reward is None else reward.to(z[0].dtype),
         )
         return {"loss": loss}
-
-
-class ReconstructionCriterion(nn.Module):
-    """Reconstructs a binary target map from the embedding (thesis eq. 2.1, BCE from logits).
-
-    Args:
-        decoder: maps embeddings (B, D) to logits (B, C, H, W), e.g. ``BEVDecoder``.
-    """
-
-    def __init__(self, decoder: nn.Module) -> None:
-        super().__init__()
-        self.decoder = decoder
-
-    def forward(
-        self, encoder: nn.Module, batch: dict[str, torch.Tensor]
-    ) -> dict[str, torch.Tensor]:
-        """Scores ``batch["image"]`` (B, C, H, W) uint8 against ``batch["target"]`` (B, C', H', W')
-        binary maps."""
-        logits = self.decoder(encoder(to_float_image(batch["image"])))
-        loss = objectives.bce_reconstruction_loss(logits, batch["target"].to(logits.dtype))
-        return {"loss": loss}

@@ -8,6 +8,8 @@ import lightning as L
 import torch
 from torch import nn
 
+from navlab.pretrain.schedule import linear_decay
+
 
 class EncoderPretrainModule(L.LightningModule):
     """Trains ``encoder`` with a pluggable criterion.
@@ -16,7 +18,8 @@ class EncoderPretrainModule(L.LightningModule):
     of scalars with the loss under ``"loss"``; every entry is logged as ``train/<name>`` and
     ``val/<name>``. What a batch holds is the criterion's business: (anchor, positive, negative)
     frames for the metric objectives, (image, target) for reconstruction. Parameters of the
-    criterion (a decoder, a projection head) are trained with the encoder's.
+    criterion (a decoder, a projection head) are trained with the encoder's, or alone with
+    ``freeze_encoder`` (the thesis's decoder-only fit on a random, TCN or CLIP encoder).
 
     Args:
         encoder: maps float images (B, C, H, W) in [0, 1] to embeddings (B, D).
@@ -24,6 +27,11 @@ class EncoderPretrainModule(L.LightningModule):
         optimizer: builds the optimizer from the parameters to train.
         lr_final_factor: the learning rate decays linearly from lr to lr * lr_final_factor over
             the run's optimizer steps (upstream VEP: linear decay).
+        freeze_encoder: train only the criterion's parameters; the encoder gets no gradients
+            and stays in eval mode, so its batch-norm statistics do not move either.
+
+    Raises:
+        ValueError: ``freeze_encoder`` with a criterion that has no parameters.
     """
 
     def __init__(
@@ -33,12 +41,28 @@ class EncoderPretrainModule(L.LightningModule):
         optimizer: Callable[..., torch.optim.Optimizer],
         *,
         lr_final_factor: float = 0.0,
+        freeze_encoder: bool = False,
     ) -> None:
         super().__init__()
+        if freeze_encoder and next(criterion.parameters(), None) is None:
+            raise ValueError(
+                f"objective.freeze_encoder: {type(criterion).__name__} has no parameters to train"
+            )
         self.encoder = encoder
         self.criterion = criterion
         self._make_optimizer = optimizer
         self.lr_final_factor = lr_final_factor
+        self.freeze_encoder = freeze_encoder
+        if freeze_encoder:
+            encoder.requires_grad_(False)
+            encoder.eval()
+
+    def train(self, mode: bool = True) -> EncoderPretrainModule:
+        super().train(mode)
+        if self.freeze_encoder:
+            # Lightning switches the whole module to train mode at every epoch start.
+            self.encoder.eval()
+        return self
 
     def _step(self, batch: dict[str, torch.Tensor], stage: str) -> torch.Tensor:
         terms = self.criterion(self.encoder, batch)
@@ -54,19 +78,10 @@ class EncoderPretrainModule(L.LightningModule):
         self._step(batch, "val")
 
     def configure_optimizers(self):
-        optimizer = self._make_optimizer(self.parameters())
-        end = self.lr_final_factor
-        horizon: list[int] = []
-
-        def factor(step: int) -> float:
-            if step == 0:
-                return 1.0
-            # Asked lazily: estimating the run length builds the train dataloader, which must
-            # happen after a resumed run has restored its loop state, not here.
-            if not horizon:
-                horizon.append(max(1, int(self.trainer.estimated_stepping_batches)))
-            return 1.0 - (1.0 - end) * min(step, horizon[0]) / horizon[0]
-
-        scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
-        schedule = {"scheduler": scheduler, "interval": "step"}
-        return {"optimizer": optimizer, "lr_scheduler": schedule}
+        return linear_decay(
+            self._make_optimizer(
+                self.criterion.parameters() if self.freeze_encoder else self.parameters()
+            ),
+            self.lr_final_factor,
+            lambda: self.trainer.estimated_stepping_batches,
+        )

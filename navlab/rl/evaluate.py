@@ -9,7 +9,7 @@ import torch
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from navlab.rl.networks import StackedEncoder, make_heads
+from navlab.rl.networks import rebuild_actor
 from navlab.storage.atomic import atomic_write_json
 
 
@@ -21,7 +21,12 @@ def evaluate_policy(
     max_steps: int = 100_000,
     allow_partial: bool = False,
 ) -> list[float]:
-    """Plays the actor's most likely action until ``episodes`` games have ended.
+    """Plays the actor's deterministic action until ``episodes`` games have ended.
+
+    The deterministic action is the distribution's ``deterministic_sample``: the most likely
+    action of a ``Categorical`` policy; for a continuous (tanh-squashed Gaussian) one the
+    tanh of the Gaussian's mean, scaled into the bounds (the squashed distribution's median,
+    which for a wide Gaussian is not its mode).
 
     Args:
         env: a batched env (with the FrozenEncoder transform, or the pixel stacks of an
@@ -66,7 +71,8 @@ def evaluate_checkpoint(
     Args:
         checkpoint: a ``checkpoints/last.pt``.
         env: the env the run trained on (another seed): with the FrozenEncoder transform for
-            a frozen-encoder run, the raw pixel stacks for an end-to-end (``encoder=e2e``) one.
+            a frozen-encoder run, the raw pixel stacks for an end-to-end (``encoder=e2e``) one;
+            its action spec must be the one the checkpoint records.
         out: the JSON file to write.
         episodes: games to finish.
 
@@ -74,10 +80,7 @@ def evaluate_checkpoint(
         ``{"checkpoint", "frames", "episodes", "returns", "mean", "std"}`` as written.
     """
     state = torch.load(checkpoint, weights_only=True)
-    e2e = state.get("e2e")
-    trunk = None if e2e is None else StackedEncoder.from_config(e2e)
-    actor, _ = make_heads(env, trunk=trunk, hidden=int(state.get("head_hidden", 0)))
-    actor.load_state_dict(state["policy"])
+    actor = rebuild_actor(state, env, source=str(checkpoint))
     returns = evaluate_policy(env, actor, episodes=episodes)
     result = {
         "checkpoint": str(checkpoint),

@@ -4,6 +4,10 @@ The frozen path puts its encoder in the env (``FrozenEncoder``), so the heads re
 embeddings. The end-to-end baseline (thesis Fig. 3.6) instead puts a trainable encoder in the
 policy: ``StackedEncoder`` embeds the env's pixel stack into the same (*batch, k * D) layout,
 and policy and value share it as one trunk (RLlib's ``vf_share_layers``).
+
+The policy follows the env's action spec: a ``Categorical`` one gets logits, a bounded
+continuous one (a Gymnasium ``Box``, e.g. the BEV world's (throttle, steer), thesis ch. 2) a
+Gaussian squashed into the bounds (``TanhGaussianHead``, ``StoredActionTanhNormal``).
 """
 
 from __future__ import annotations
@@ -15,8 +19,9 @@ import torch
 from hydra.utils import instantiate
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
+from torchrl.data import Bounded, TensorSpec
 from torchrl.envs import EnvBase
-from torchrl.modules import ProbabilisticActor, ValueOperator
+from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 
 from navlab.encoders import to_float_image
 
@@ -126,6 +131,129 @@ def _encoded(trunk: StackedEncoder, pixels_key: str, out_key: str) -> TensorDict
     return TensorDictModule(trunk, in_keys=[pixels_key, *trunk.extra_keys], out_keys=[out_key])
 
 
+class StoredActionTanhNormal(TanhNormal):
+    """TorchRL's ``TanhNormal`` that scores a sample from the action it returns, as PPO does.
+
+    ``ClipPPOLoss`` rescores each stored action with ``log_prob(action)``, which inverts the
+    tanh of the float32 action. ``TanhNormal`` itself scores a fresh sample from its exact
+    pre-tanh draw (``rsample_and_log_prob``), which ``ProbabilisticActor`` then stores as
+    ``action_log_prob``. Once tanh saturates (a pre-tanh value beyond about 5, where float32
+    keeps few digits of 1 - |tanh|) the two differ: with a pre-tanh mean of 6 and std 1, 7% of
+    the samples were off by more than 0.1 nats, at 8, 76% (measured, torchrl 0.15), so the PPO
+    ratio of an unchanged policy is not 1 and a negative advantage times a huge ratio escapes
+    the clip. Without the joint methods ``ProbabilisticActor`` scores the returned action with
+    ``log_prob`` too: collection and loss compute one function of one stored action, and the
+    ratio of an unchanged policy is exactly 1. (The density of a saturated action is read at
+    the clamped preimage, atanh(1 - eps); both sides read it there.)
+    """
+
+    rsample_and_log_prob = None  # type: ignore[assignment]
+    sample_and_log_prob = None  # type: ignore[assignment]
+
+
+class TanhGaussianHead(nn.Module):
+    """A Gaussian's mean from the features and one learnable log-std per action dimension.
+
+    The log-std does not depend on the state (as in the PPO paper's continuous control and
+    CleanRL's ``ppo_continuous_action``); it starts at 0, a pre-tanh std of 1, whose squashed
+    actions spread over the bounds. The mean's last linear layer starts with 0.01 times its
+    default weights and a zero bias, so the first policy acts about alike in every state,
+    centred in the bounds (Andrychowicz et al. 2021, "What matters in on-policy RL", found
+    this initialisation among the choices that matter most).
+
+    Args:
+        mean: (*batch, F) -> (*batch, d) pre-tanh means, ending in an ``nn.Linear``.
+        action_dim: d.
+    """
+
+    def __init__(self, mean: nn.Module, action_dim: int) -> None:
+        super().__init__()
+        self.mean = mean
+        self.log_std = nn.Parameter(torch.zeros(action_dim))
+        last = mean[-1] if isinstance(mean, nn.Sequential) else mean
+        with torch.no_grad():
+            last.weight.mul_(0.01)
+            last.bias.zero_()
+
+    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Maps (*batch, F) features to (*batch, d) pre-tanh means and stds."""
+        loc = self.mean(features)
+        return loc, self.log_std.exp().expand_as(loc)
+
+
+def continuous_bounds(
+    spec: TensorSpec, batch_dims: int
+) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The (d,) low and high bounds of a continuous action spec; None for a discrete one.
+
+    Args:
+        spec: the env's ``action`` spec, (*batch, d) for a vector action.
+        batch_dims: leading dimensions of ``spec`` that index envs (the env's batch size).
+
+    Raises:
+        ValueError: a continuous spec without finite bounds, not one vector per env, or with
+            bounds that differ between the envs of the batch.
+    """
+    if spec.domain != "continuous":
+        return None
+    name = type(spec).__name__
+    if not isinstance(spec, Bounded):
+        raise ValueError(
+            f"make_heads: a continuous action needs finite bounds (a Bounded spec, e.g. a "
+            f"gymnasium Box with finite low/high), got {name}"
+        )
+    shape = spec.shape[batch_dims:]
+    if len(shape) != 1:
+        raise ValueError(
+            f"make_heads: expected one action vector per env, (*batch, d), got {name} of shape "
+            f"{tuple(spec.shape)} with {batch_dims} batch dimension(s)"
+        )
+    low = spec.space.low.reshape(-1, shape[0]).float()
+    high = spec.space.high.reshape(-1, shape[0]).float()
+    if not ((low == low[0]).all() and (high == high[0]).all()):
+        raise ValueError("make_heads: the action bounds differ between the envs of the batch")
+    low, high = low[0], high[0]
+    if not (low.isfinite().all() and high.isfinite().all() and (high > low).all()):
+        raise ValueError(
+            f"make_heads: expected finite action bounds with high > low, got low "
+            f"{low.tolist()} and high {high.tolist()}"
+        )
+    return low, high
+
+
+def action_space(spec: TensorSpec) -> dict[str, Any]:
+    """What a checkpoint records of the action spec its policy was built for.
+
+    ``{"type": "categorical", "n": n}`` or ``{"type": "continuous", "low": [...], "high": [...]}``
+    (plain lists, so ``torch.load(..., weights_only=True)`` reads them): the continuous
+    policy's squashing depends on the bounds, which are not among its weights.
+
+    Args:
+        spec: an ``action`` spec that ``make_heads`` takes: (*batch,) indices or (*batch, d)
+            vectors.
+    """
+    bounds = continuous_bounds(spec, len(spec.shape) - 1)
+    if bounds is None:
+        return {"type": "categorical", "n": int(spec.space.n)}
+    return {"type": "continuous", "low": bounds[0].tolist(), "high": bounds[1].tolist()}
+
+
+def check_action_space(state: Mapping[str, Any], spec: TensorSpec, source: str) -> None:
+    """Raises unless the checkpoint ``state``'s recorded ``"action_space"`` (if any) is ``spec``'s.
+
+    Args:
+        state: a ``navlab.rl.ppo.save_checkpoint`` dict.
+        spec: the ``action`` spec of the env (or actor) it is loaded for.
+        source: names the checkpoint in the error.
+    """
+    recorded = state.get("action_space")
+    current = action_space(spec)
+    if recorded is not None and recorded != current:
+        raise ValueError(
+            f"{source}: the policy was trained for the actions {recorded}; the env has {current}"
+        )
+
+
 def make_heads(
     env: EnvBase,
     in_key: str = "embedding",
@@ -141,9 +269,21 @@ def make_heads(
     odometry pass through a fully connected layer before the policy layer (separate for the
     value, as RLlib's default ``vf_share_layers=False`` has it).
 
+    The policy layer's outputs depend on the env's action spec. ``Categorical`` (n actions):
+    n logits of a ``torch.distributions.Categorical``. Bounded continuous (a (*batch, d)
+    ``Bounded`` spec, a Gymnasium ``Box``): d means of a Gaussian with a state-independent
+    learnable std (``TanhGaussianHead``), squashed by tanh and scaled into the bounds
+    (``StoredActionTanhNormal``). Squashing rather than a Normal that the env clips keeps
+    every action inside the spec with no help from the env, and keeps the log-probabilities
+    that PPO compares exact functions of the stored action: a clipped Normal is scored
+    correctly only if the unclipped sample is what gets stored, and then the env must clip.
+    The deterministic action (evaluation) is the scaled tanh of the mean; the entropy bonus,
+    with no closed form after tanh, is ``ClipPPOLoss``'s one-sample Monte-Carlo estimate.
+
     Args:
-        env: the env whose action spec is ``Categorical`` and whose observation spec holds
-            ``in_key`` (*batch, F) or, with a trunk, ``pixels_key`` (*batch, k + c - 1, H, W).
+        env: the env whose action spec is ``Categorical`` or bounded continuous and whose
+            observation spec holds ``in_key`` (*batch, F) or, with a trunk, ``pixels_key``
+            (*batch, k + c - 1, H, W).
         in_key: the embedding the heads read.
         trunk: None for the frozen path (``in_key`` is an observation); otherwise the
             trainable encoder that the actor runs first, writing ``in_key`` from
@@ -155,8 +295,13 @@ def make_heads(
 
     Returns:
         (actor writing ``action`` and its ``action_log_prob``, value writing ``state_value``).
+
+    Raises:
+        ValueError: ``hidden`` < 0, or a continuous action spec that ``continuous_bounds``
+            refuses.
     """
-    num_actions = env.action_spec.space.n
+    action = env.full_action_spec["action"]
+    bounds = continuous_bounds(action, len(env.batch_size))
     if trunk is None:
         features = env.observation_spec[in_key].shape[-1]
     else:
@@ -173,18 +318,62 @@ def make_heads(
             return nn.Linear(features, outputs)
         return nn.Sequential(nn.Linear(features, hidden), nn.ReLU(), nn.Linear(hidden, outputs))
 
-    logits = TensorDictModule(head(num_actions), in_keys=[in_key], out_keys=["logits"])
+    if bounds is None:
+        params = TensorDictModule(
+            head(env.action_spec.space.n), in_keys=[in_key], out_keys=["logits"]
+        )
+        distribution: dict[str, Any] = {"distribution_class": torch.distributions.Categorical}
+    else:
+        low, high = bounds
+        params = TensorDictModule(
+            TanhGaussianHead(head(low.numel()), low.numel()),
+            in_keys=[in_key],
+            out_keys=["loc", "scale"],
+        )
+        distribution = {
+            "distribution_class": StoredActionTanhNormal,
+            "distribution_kwargs": {"low": low, "high": high},
+        }
+    dist_keys = list(params.out_keys)
     if trunk is not None:
-        logits = TensorDictSequential(_encoded(trunk, pixels_key, in_key), logits)
+        params = TensorDictSequential(_encoded(trunk, pixels_key, in_key), params)
     actor = ProbabilisticActor(
-        logits,
-        in_keys=["logits"],
-        spec=env.full_action_spec["action"],
-        distribution_class=torch.distributions.Categorical,
-        return_log_prob=True,
+        params, in_keys=dist_keys, spec=action, return_log_prob=True, **distribution
     )
     value = ValueOperator(head(1), in_keys=[in_key])
     return actor, value
+
+
+def rebuild_actor(
+    state: Mapping[str, Any], env: EnvBase, *, source: str = "checkpoint"
+) -> ProbabilisticActor:
+    """The policy of a loaded ``navlab.rl.ppo.save_checkpoint`` state, for ``env``.
+
+    Rebuilds the end-to-end trunk (``"e2e"``) and the heads (``"in_key"``, ``"head_hidden"``,
+    the env's action spec) and loads the ``"policy"`` weights. A checkpoint that records its
+    ``"action_space"`` must match the env's; older checkpoints, all Categorical, record
+    neither it nor ``"in_key"`` (they read ``embedding``).
+
+    Args:
+        state: the checkpoint's dict.
+        env: an env like the one the policy trained on (its specs size the heads).
+        source: names the checkpoint in errors.
+
+    Raises:
+        ValueError: the env's action space is not the recorded one (``check_action_space``).
+        RuntimeError: the weights do not fit the heads (``load_state_dict``).
+    """
+    check_action_space(state, env.full_action_spec["action"], source)
+    e2e = state.get("e2e")
+    trunk = None if e2e is None else StackedEncoder.from_config(e2e)
+    actor, _ = make_heads(
+        env,
+        state.get("in_key", "embedding"),
+        trunk=trunk,
+        hidden=int(state.get("head_hidden", 0)),
+    )
+    actor.load_state_dict(state["policy"])
+    return actor
 
 
 def value_network(

@@ -1,4 +1,8 @@
-"""A trained ``navlab-rl`` run as a play agent for the recorder (``navlab-data data.agent=policy``).
+"""Trained ``navlab-rl`` policies: ``load_actor`` for any env, and the recorder's play agent.
+
+``load_actor`` rebuilds a run's policy (Categorical or continuous, frozen-encoder or end to
+end) for an env the caller builds like the run's. The rest serves the Atari recorder
+(``navlab-data data.agent=policy``), whose games have Categorical actions.
 
 A run directory holds ``config.yaml`` (the resolved ``navlab-rl`` config) and
 ``checkpoints/last.pt``. ``load_policy`` rebuilds what the policy saw in training: the frozen
@@ -24,7 +28,7 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 from torch import nn
-from torchrl.envs import TransformedEnv
+from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.modules import ProbabilisticActor
 
 from navlab.encoders import load_encoder
@@ -32,7 +36,8 @@ from navlab.envs.atari.record import FRAME_SHAPE
 from navlab.rl.atari_vector_env import BatchedAtariEnv
 from navlab.rl.envs import make_env
 from navlab.rl.frozen_encoder import FrozenEncoder
-from navlab.rl.ppo import LAST_CHECKPOINT, make_heads
+from navlab.rl.networks import rebuild_actor
+from navlab.rl.ppo import LAST_CHECKPOINT
 from navlab.storage.atomic import sha256_file
 
 RUN_CONFIG = "config.yaml"
@@ -88,6 +93,42 @@ def _run_paths(run: Path) -> tuple[Path, Path]:
     return run, checkpoint
 
 
+def _load_state(checkpoint: Path) -> dict:
+    state = torch.load(checkpoint, map_location="cpu", weights_only=True)
+    if not isinstance(state, dict) or "policy" not in state:
+        raise ValueError(f"{checkpoint}: no 'policy' entry (not a navlab-rl checkpoint)")
+    return state
+
+
+def load_actor(run: str | os.PathLike, env: EnvBase) -> ProbabilisticActor:
+    """Loads the policy of a ``navlab-rl`` run for ``env``, frozen, on the CPU.
+
+    Under ``ExplorationType.DETERMINISTIC`` (``torchrl.envs.utils.set_exploration_type``) it
+    acts deterministically: the most likely action, or for a continuous policy the tanh of
+    its Gaussian mean scaled into the bounds; otherwise it samples.
+
+    Args:
+        run: the run directory, or a checkpoint in its ``checkpoints/`` folder.
+        env: an env like the run's (its specs size the heads): with the ``FrozenEncoder``
+            transform for a frozen-encoder run, the raw observations for an end-to-end one.
+
+    Raises:
+        FileNotFoundError: no checkpoint where expected.
+        ValueError: not a navlab-rl checkpoint, another action space than ``env``'s, or
+            weights that do not fit the heads ``env`` sizes.
+    """
+    _, checkpoint = _run_paths(Path(run).resolve())
+    state = _load_state(checkpoint)
+    try:
+        actor = rebuild_actor(state, env, source=str(checkpoint))
+    except RuntimeError as exc:
+        reason = " ".join(str(exc).split())
+        raise ValueError(
+            f"{checkpoint}: the policy does not fit the env's specs: {reason}"
+        ) from None
+    return actor.requires_grad_(False).eval()
+
+
 def load_policy(run: str | os.PathLike) -> RunPolicy:
     """Loads a ``navlab-rl`` run with a frozen encoder as a play policy, on the CPU.
 
@@ -134,9 +175,7 @@ def load_policy(run: str | os.PathLike) -> RunPolicy:
             f"policy: encoder artifact {artifact} changed since run {run_dir} trained on it "
             f"(sha256 {trained_on} in {RUN_MANIFEST}, {encoder_sha256} now)"
         )
-    state = torch.load(checkpoint, map_location="cpu", weights_only=True)
-    if not isinstance(state, dict) or "policy" not in state:
-        raise ValueError(f"{checkpoint}: no 'policy' entry (not a navlab-rl checkpoint)")
+    state = _load_state(checkpoint)
     encoder = load_encoder(artifact)
     # The run's own env gives the specs (action count, embedding width) the head was built
     # with, and FrozenEncoder checks that the encoder takes its frames.
@@ -145,20 +184,19 @@ def load_policy(run: str | os.PathLike) -> RunPolicy:
         if not isinstance(base, BatchedAtariEnv):
             raise ValueError(f"{config}: env.game {game!r} is not an ALE game")
         env = TransformedEnv(base, FrozenEncoder(encoder, num_stack=embedding_stack))
-        actor, _ = make_heads(env, hidden=int(state.get("head_hidden", 0)))
         width = env.observation_spec["embedding"].shape[-1]
+        game, action_names = base.game, list(base.action_names)
+        try:
+            actor = rebuild_actor(state, env, source=str(checkpoint))
+        except RuntimeError as exc:
+            reason = " ".join(str(exc).split())
+            raise ValueError(
+                f"{checkpoint}: the policy head does not fit {game}'s {len(action_names)} "
+                f"actions over {width} embedding features ({embedding_stack} x "
+                f"{width // embedding_stack}) that {config} describes: {reason}"
+            ) from None
     finally:
         base.close()
-    game, action_names = base.game, list(base.action_names)
-    try:
-        actor.load_state_dict(state["policy"])
-    except RuntimeError as exc:
-        reason = " ".join(str(exc).split())
-        raise ValueError(
-            f"{checkpoint}: the policy head does not fit {game}'s {len(action_names)} actions "
-            f"over {width} embedding features ({embedding_stack} x {width // embedding_stack}) "
-            f"that {config} describes: {reason}"
-        ) from None
     return RunPolicy(
         run_dir=run_dir,
         checkpoint=checkpoint,

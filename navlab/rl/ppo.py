@@ -46,7 +46,13 @@ from torchrl.objectives.value import GAE
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from navlab.rl.evaluate import evaluate_policy
-from navlab.rl.networks import StackedEncoder, make_heads, value_network
+from navlab.rl.networks import (
+    StackedEncoder,
+    action_space,
+    check_action_space,
+    make_heads,
+    value_network,
+)
 from navlab.storage.atomic import atomic_open
 
 log = logging.getLogger(__name__)
@@ -282,12 +288,19 @@ def save_checkpoint(
     train_s: float = 0.0,
     trunk: StackedEncoder | None = None,
     head_hidden: int = 0,
+    in_key: str = "embedding",
 ) -> None:
     """Writes a checkpoint atomically; ``torch.load(path, weights_only=True)`` reads it.
 
+    Besides the weights it records how to rebuild the policy
+    (``navlab.rl.networks.rebuild_actor``): the trunk's config, the heads' hidden units and
+    input, and the action space (``action_space``: a continuous policy's bounds are not among
+    its weights).
+
     Args:
         path: the file.
-        actor: the policy (its state dict is ``"policy"``).
+        actor: the policy as ``make_heads`` builds it (its state dict is ``"policy"``, its
+            action spec ``"action_space"``).
         value: the value head (``"value"``).
         optim: the optimiser (``"optimizer"``).
         frames: env steps trained on so far.
@@ -297,6 +310,7 @@ def save_checkpoint(
         trunk: the end-to-end trunk inside ``actor``, whose config (``"e2e"``) rebuilds it;
             None for the frozen path.
         head_hidden: the heads' hidden units (``make_heads``'s ``hidden``), to rebuild them.
+        in_key: the embedding the heads read (``make_heads``'s ``in_key``).
     """
     state = {
         "policy": actor.state_dict(),
@@ -309,6 +323,8 @@ def save_checkpoint(
         "torch_rng": torch.get_rng_state(),
         "e2e": None if trunk is None else trunk.config,
         "head_hidden": head_hidden,
+        "in_key": in_key,
+        "action_space": action_space(actor.spec["action"]),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_open(path, "wb") as f:
@@ -324,13 +340,15 @@ def load_checkpoint(
         The ``COUNTERS`` it holds.
 
     Raises:
-        ValueError: the file lacks what a resumed run needs.
+        ValueError: the file lacks what a resumed run needs, or its policy was trained for
+            another action space than ``actor``'s.
     """
     state = torch.load(path, weights_only=True)
     needed = ("policy", "value", "optimizer", "torch_rng", *COUNTERS)
     missing = [k for k in needed if k not in state]
     if missing:
         raise ValueError(f"{path}: checkpoint has no {missing}, so the run cannot continue from it")
+    check_action_space(state, actor.spec["action"], str(path))
     actor.load_state_dict(state["policy"])
     value.load_state_dict(state["value"])
     optim.load_state_dict(state["optimizer"])
@@ -474,11 +492,11 @@ def train_ppo(
     ``run_dir/checkpoints/last.pt``.
 
     Args:
-        env: a batched env (batch size ``[num_envs]``) with a ``Categorical`` action and an
-            ``in_key`` observation (or, with a trunk, the ``pixels`` stack it reads). The
-            single collector steps it; with ``collector=multi_sync`` only its specs and its
-            env count are read. Its games are seeded here, from ``seed``; torch is seeded by
-            the caller.
+        env: a batched env (batch size ``[num_envs]``) with a ``Categorical`` or bounded
+            continuous action (``make_heads``) and an ``in_key`` observation (or, with a
+            trunk, the ``pixels`` stack it reads). The single collector steps it; with
+            ``collector=multi_sync`` only its specs and its env count are read. Its games are
+            seeded here, from ``seed``; torch is seeded by the caller.
         cfg: the hyperparameters.
         run_dir: where the metrics and checkpoint go.
         in_key: the embedding the heads read.
@@ -537,6 +555,7 @@ def train_ppo(
             **clocks,
             trunk=trunk,
             head_hidden=head_hidden,
+            in_key=in_key,
         )
 
     done: dict[str, Any] = {"frames": 0, "iteration": 0, "wall_s": 0.0, "train_s": 0.0}

@@ -9,6 +9,7 @@ from navlab.samplers.returns import (
 )
 from navlab.samplers.som import SOMSampler
 from navlab.samplers.tcn import TCNSampler, TripletIndices
+from navlab.samplers.uniform import UniformSampler
 from navlab.samplers.value_index import ValueIndex
 from navlab.samplers.vep import TCNPlusSampler, VEPSampler
 from navlab.samplers.vip import VIPSampler
@@ -19,6 +20,7 @@ __all__ = [
     "TCNPlusSampler",
     "TCNSampler",
     "TripletIndices",
+    "UniformSampler",
     "VEPSampler",
     "VIPSampler",
     "ValueIndex",

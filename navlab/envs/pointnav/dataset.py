@@ -9,16 +9,17 @@ and the action of that step.
 
 Episode ``e`` is a function of ``(seed, e)`` alone, so a recording that is cut by
 ``num_frames`` (or by a crash) and resumed continues the cut episode and gives the same
-dataset as one uninterrupted run.
+dataset as one uninterrupted run. :func:`write_fpv_bev` holds the columns, the resume logic and
+the row writing; the CARLA recorder (:mod:`.carla_source`) writes through it too.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from tqdm import tqdm
@@ -117,23 +118,36 @@ def plan_episode(
                 goal_tol_m=GOAL_TOL_M,
             )
         )
-        goal = points[-1]
-        last = steps[-1]
+        return episode_rows(steps, points[-1])
+    nx, ny = town.size
+    ix, iy = int(rng.integers(nx)), int(rng.integers(ny))
+    mask = int(town.openings[iy, ix])
+    side = int(rng.choice([s for s in range(4) if mask >> s & 1]))
+    yaw = side * math.pi / 2 + rng.uniform(-START_YAW_JITTER, START_YAW_JITTER)
+    pose = np.array([(ix + 0.5) * town.tile_m, (iy + 0.5) * town.tile_m, yaw])
+    actions = random_actions(rng, robot, math.ceil(episode_s * CONTROL_HZ))
+    return episode_rows(list(replay(town, robot, pose, actions)), None)
+
+
+def episode_rows(steps: Sequence[Step], goal: np.ndarray | None) -> dict[str, Any]:
+    """The camera-frame rows of a rollout, its goal and whether it was reached.
+
+    Args:
+        steps: the rollout, at least one step.
+        goal: (2,) the expert's goal; None for a random trajectory, whose goal is then its last
+            collision-free position.
+
+    Returns:
+        As :func:`plan_episode`.
+    """
+    last = steps[-1]
+    if goal is None:
+        goal = (last.pose if last.collided else last.next_pose)[:2]
+        reached = False
+    else:
         reached = (
             not last.collided and float(np.linalg.norm(goal - last.next_pose[:2])) < GOAL_TOL_M
         )
-    else:
-        nx, ny = town.size
-        ix, iy = int(rng.integers(nx)), int(rng.integers(ny))
-        mask = int(town.openings[iy, ix])
-        side = int(rng.choice([s for s in range(4) if mask >> s & 1]))
-        yaw = side * math.pi / 2 + rng.uniform(-START_YAW_JITTER, START_YAW_JITTER)
-        pose = np.array([(ix + 0.5) * town.tile_m, (iy + 0.5) * town.tile_m, yaw])
-        actions = random_actions(rng, robot, math.ceil(episode_s * CONTROL_HZ))
-        steps = list(replay(town, robot, pose, actions))
-        last = steps[-1]
-        goal = (last.pose if last.collided else last.next_pose)[:2]
-        reached = False
     due = [s for s in steps if s.frame_due]
     return {
         "pose": np.stack([s.pose for s in due]),
@@ -143,19 +157,17 @@ def plan_episode(
     }
 
 
-def _check_args(
+def check_recording_args(
     num_frames: int,
-    town_seeds: Sequence[int],
     expert_fraction: float,
     fpv_size: int,
     bev_size: int,
     bev_metres: float,
     episode_s: float,
 ) -> None:
+    """Raises ValueError naming the first argument of a recorder that is out of range."""
     if not isinstance(num_frames, int | np.integer) or num_frames < 0:
         raise ValueError(f"num_frames: expected an int >= 0, got {num_frames!r}")
-    if len(town_seeds) == 0:
-        raise ValueError("town_seeds: expected at least one town seed, got none")
     if not 0.0 <= expert_fraction <= 1.0:
         raise ValueError(f"expert_fraction: expected a fraction in [0, 1], got {expert_fraction}")
     for name, size in (("fpv_size", fpv_size), ("bev_size", bev_size)):
@@ -165,6 +177,122 @@ def _check_args(
         raise ValueError(f"bev_metres: expected > 0, got {bev_metres}")
     if not episode_s > 0:
         raise ValueError(f"episode_s: expected > 0 seconds, got {episode_s}")
+
+
+class PlannedEpisode(NamedTuple):
+    """One episode before its views are rendered.
+
+    Attributes:
+        town: the ``town`` column's value.
+        expert: an expert route, else a random trajectory.
+        rows: :func:`episode_rows`' ``pose``, ``action``, ``goal`` and ``reached``, plus any
+            per-row arrays the recorder's renderer needs.
+    """
+
+    town: int
+    expert: bool
+    rows: dict[str, Any]
+
+
+# Renders rows ``steps`` of an episode at their stored (float32-rounded) poses (n, 3): the
+# (n, 3, fpv, fpv) uint8 FPV, the (n, bev, bev) uint8 BEV and the (n,) int64 road class.
+Render = Callable[[PlannedEpisode, slice, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def write_fpv_bev(
+    root: Path,
+    meta: Mapping[str, Any],
+    *,
+    num_frames: int,
+    fpv_size: int,
+    bev_size: int,
+    shard_size: int,
+    plan: Callable[[int], PlannedEpisode],
+    render: Render,
+    progress: bool,
+    desc: str = "fpv_bev",
+) -> Path:
+    """Writes planned and rendered episodes as FPV/BEV rows, resuming what ``root`` holds.
+
+    Every FPV/BEV recorder writes through this, so they share the columns, the manifest check
+    on resume (:data:`RESUME_KEYS` of ``meta``) and the end flags. ``plan(e)`` must depend on
+    ``e`` and the recorder's settings alone: on resume the last stored episode is replanned,
+    and when it was cut (by ``num_frames`` or a crash) its remaining rows come first.
+
+    Args:
+        root: the dataset directory.
+        meta: what made the data, JSON-compatible (stored in the manifest).
+        num_frames: total rows the dataset should hold.
+        fpv_size: FPV width and height in pixels.
+        bev_size: BEV side in cells.
+        shard_size: frames per shard.
+        plan: episode index -> the episode's rows before rendering.
+        render: the views of a run of rows (:data:`Render`).
+        progress: show a progress bar.
+        desc: the progress bar's label.
+
+    Returns:
+        ``root``.
+    """
+    _, start, episode, _ = resume_point(root, meta, RESUME_KEYS, "recorded")
+    if start and start >= num_frames:
+        return root
+    row, pending = 0, None
+    if start:
+        last_step = int(FrameDataset(root).column("step")[-1])
+        pending = plan(episode - 1)
+        if len(pending.rows["pose"]) > last_step + 1:
+            episode, row = episode - 1, last_step + 1
+        else:
+            pending = None
+    with ShardWriter(
+        root,
+        frame_shape=(3, fpv_size, fpv_size),
+        columns=_columns(bev_size),
+        shard_size=shard_size,
+        meta=meta,
+    ) as writer:
+        if pending is not None:
+            writer.amend_last(truncated=False)
+        written = start
+        with tqdm(
+            total=num_frames, initial=start, unit="frame", desc=desc, disable=not progress
+        ) as bar:
+            while written < num_frames:
+                planned = pending or plan(episode)
+                pending = None
+                rows = planned.rows
+                total = len(rows["pose"])
+                end = min(total, row + num_frames - written)
+                # Rendered at the stored float32 pose, so the stored pose reproduces each view.
+                pose = rows["pose"][row:end].astype(np.float32).astype(np.float64)
+                n = end - row
+                terminal = np.zeros(n, bool)
+                truncated = np.zeros(n, bool)
+                if end == total:
+                    terminal[-1] = rows["reached"]
+                    truncated[-1] = not rows["reached"]
+                else:
+                    truncated[-1] = True  # the recording ends inside the episode
+                fpv, bev, road_class = render(planned, slice(row, end), pose)
+                writer.extend(
+                    fpv,
+                    bev=bev,
+                    pose=pose,
+                    goal=goal_in_robot_frame(pose, rows["goal"]).astype(np.float32),
+                    action=rows["action"][row:end].astype(np.float32),
+                    road_class=road_class,
+                    town=np.int64(planned.town),
+                    expert=planned.expert,
+                    reward=np.float32(0.0),
+                    terminal=terminal,
+                    truncated=truncated,
+                    episode=np.int64(episode),
+                    step=np.arange(row, end, dtype=np.int32),
+                )
+                written, episode, row = written + n, episode + 1, 0
+                bar.update(n)
+    return root
 
 
 def record_fpv_bev(
@@ -211,11 +339,12 @@ def record_fpv_bev(
     Returns:
         ``root`` as a Path.
     """
-    _check_args(num_frames, town_seeds, expert_fraction, fpv_size, bev_size, bev_metres, episode_s)
+    if len(town_seeds) == 0:
+        raise ValueError("town_seeds: expected at least one town seed, got none")
+    check_recording_args(num_frames, expert_fraction, fpv_size, bev_size, bev_metres, episode_s)
     seeds = [int(s) for s in town_seeds]
     kwargs = dict(town_kwargs or {})
     robot = DiffDrive()
-    root = Path(root)
     # A JSON round trip: the stored manifest is compared with this on resume.
     meta: dict[str, Any] = json.loads(
         json.dumps(
@@ -234,81 +363,34 @@ def record_fpv_bev(
             }
         )
     )
-    _, start, episode, _ = resume_point(root, meta, RESUME_KEYS, "recorded")
-    if start and start >= num_frames:
-        return root
     towns: dict[int, Town] = {}
 
-    def plan(e: int) -> tuple[int, bool, dict[str, Any]]:
+    def plan(e: int) -> PlannedEpisode:
         rng = np.random.default_rng([seed, e])
         town_seed = seeds[e % len(seeds)]
         if town_seed not in towns:
             towns[town_seed] = make_town(town_seed, **kwargs)
         expert = bool(rng.random() < expert_fraction)
         rows = plan_episode(towns[town_seed], robot, rng, expert=expert, episode_s=episode_s)
-        return town_seed, expert, rows
+        return PlannedEpisode(town_seed, expert, rows)
 
-    row, pending = 0, None
-    if start:
-        # The last stored episode may have been cut (by num_frames or a crash): replanning it
-        # tells, and its remaining rows come first.
-        last_step = int(FrameDataset(root).column("step")[-1])
-        pending = plan(episode - 1)
-        if len(pending[2]["pose"]) > last_step + 1:
-            episode, row = episode - 1, last_step + 1
-        else:
-            pending = None
-    with ShardWriter(
-        root,
-        frame_shape=(3, fpv_size, fpv_size),
-        columns=_columns(bev_size),
+    def render(
+        planned: PlannedEpisode, _: slice, pose: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        town = towns[planned.town]
+        fpv = [render_fpv(town, p, width=fpv_size, height=fpv_size) for p in pose]
+        bev = [render_bev(town, p, size=bev_size, metres=bev_metres) for p in pose]
+        road_class = np.array([town.road_class_at(*p) for p in pose], np.int64)
+        return np.stack(fpv).transpose(0, 3, 1, 2), np.stack(bev), road_class
+
+    return write_fpv_bev(
+        Path(root),
+        meta,
+        num_frames=num_frames,
+        fpv_size=fpv_size,
+        bev_size=bev_size,
         shard_size=shard_size,
-        meta=meta,
-    ) as writer:
-        if pending is not None:
-            writer.amend_last(truncated=False)
-        written = start
-        with tqdm(
-            total=num_frames, initial=start, unit="frame", desc="fpv_bev", disable=not progress
-        ) as bar:
-            while written < num_frames:
-                town_seed, expert, rows = pending or plan(episode)
-                pending = None
-                total = len(rows["pose"])
-                end = min(total, row + num_frames - written)
-                # Rendered at the stored float32 pose, so the stored pose reproduces each view.
-                pose = rows["pose"][row:end].astype(np.float32).astype(np.float64)
-                town = towns[town_seed]
-                n = end - row
-                terminal = np.zeros(n, bool)
-                truncated = np.zeros(n, bool)
-                if end == total:
-                    terminal[-1] = rows["reached"]
-                    truncated[-1] = not rows["reached"]
-                else:
-                    truncated[-1] = True  # the recording ends inside the episode
-                writer.extend(
-                    np.stack(
-                        [
-                            render_fpv(town, p, width=fpv_size, height=fpv_size).transpose(2, 0, 1)
-                            for p in pose
-                        ]
-                    ),
-                    bev=np.stack(
-                        [render_bev(town, p, size=bev_size, metres=bev_metres) for p in pose]
-                    ),
-                    pose=pose,
-                    goal=goal_in_robot_frame(pose, rows["goal"]).astype(np.float32),
-                    action=rows["action"][row:end].astype(np.float32),
-                    road_class=np.array([town.road_class_at(*p) for p in pose], np.int64),
-                    town=np.int64(town_seed),
-                    expert=expert,
-                    reward=np.float32(0.0),
-                    terminal=terminal,
-                    truncated=truncated,
-                    episode=np.int64(episode),
-                    step=np.arange(row, end, dtype=np.int32),
-                )
-                written, episode, row = written + n, episode + 1, 0
-                bar.update(n)
-    return root
+        plan=plan,
+        render=render,
+        progress=progress,
+    )

@@ -27,8 +27,8 @@ from navlab.envs.pointnav.dataset import goal_in_robot_frame
 from navlab.envs.pointnav.env import DISCRETE_ACTIONS, PointNavEnv, velocity_to_action
 from navlab.envs.pointnav.planner import astar, bev_goal_cell, inflate_obstacles, path_heading
 
-# obs -> (S, S) bool occupancy around the robot, forward up (render_bev's layout)
-BEVSource = Callable[[dict[str, np.ndarray], PointNavEnv], np.ndarray]
+# (obs, env, settings) -> (S, S) bool occupancy around the robot, forward up (render_bev's layout)
+BEVSource = Callable[[dict[str, np.ndarray], PointNavEnv, "PlannerSettings"], np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -89,6 +89,10 @@ def plan_velocity(
         place and None.
     """
     s, metres = settings.bev_size, settings.bev_metres
+    if np.shape(occupancy) != (s, s):
+        raise ValueError(
+            f"planner.bev_size: the BEV is {np.shape(occupancy)}, expected ({s}, {s}) cells"
+        )
     blocked = inflate_obstacles(np.asarray(occupancy, bool), settings.inflate_m * s / metres)
     start = bev_goal_cell(0.0, 0.0, size=s, metres=metres)
     # A reconstruction may mark the robot's own cell; the robot stands there, so it is free.
@@ -121,10 +125,12 @@ def to_action(env: PointNavEnv, v: float, omega: float) -> np.ndarray | int:
     return int(np.argmin(np.sum((scaled - [v / r.max_linear, omega / r.max_angular]) ** 2, 1)))
 
 
-def ground_truth_bev(obs: dict[str, np.ndarray], env: PointNavEnv) -> np.ndarray:
+def ground_truth_bev(
+    obs: dict[str, np.ndarray], env: PointNavEnv, settings: PlannerSettings
+) -> np.ndarray:
     """The env's true BEV at the robot's pose (an upper bound for the planner)."""
     del obs
-    return env.bev() > 0
+    return env.bev(settings.bev_size, settings.bev_metres) > 0
 
 
 class ReconstructedBEV:
@@ -145,8 +151,10 @@ class ReconstructedBEV:
         self.logit = math.log(threshold / (1.0 - threshold))
 
     @torch.no_grad()
-    def __call__(self, obs: dict[str, np.ndarray], env: PointNavEnv) -> np.ndarray:
-        del env
+    def __call__(
+        self, obs: dict[str, np.ndarray], env: PointNavEnv, settings: PlannerSettings
+    ) -> np.ndarray:
+        del env, settings
         frame = torch.from_numpy(np.ascontiguousarray(obs["pixels"].transpose(2, 0, 1)))
         logits = self.head(self.encoder(to_float_image(frame[None])))
         return (logits[0, 0] > self.logit).numpy()
@@ -190,7 +198,7 @@ def navigate(
                 pose, env.route_waypoints, info["waypoints_reached"], settings.horizon_m
             )
             dx, dy, _ = goal_in_robot_frame(pose[None], target)[0]
-            v, omega, path = plan_velocity(bev(obs, env), (dx, dy), settings, env.robot)
+            v, omega, path = plan_velocity(bev(obs, env, settings), (dx, dy), settings, env.robot)
             plan_s += time.perf_counter() - t0
             plan_steps += 1
             stuck += path is None
