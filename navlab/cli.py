@@ -301,7 +301,7 @@ def _bev_probe(
     ASC anchors (``anchors.pt``, eq. 2.7) from the training split's labelled frames."""
     import numpy as np
 
-    from navlab.probes.bev_eval import evaluate_bev, write_bev_report
+    from navlab.probes.bev_eval import bev_table, evaluate_bev, write_report
     from navlab.rl.robustness import build_anchors, save_anchors
     from navlab.storage import FrameDataset
 
@@ -324,7 +324,7 @@ def _bev_probe(
         seed=cfg.seed,
     )
     title = f"{cfg.objective.name} on {p.split} ({cfg.data.root})"
-    report = write_bev_report(run_dir / "bev_probe", result, title=title)
+    report = write_report(run_dir / "bev_probe", result, bev_table(result, title=title))
     print(report.read_text())
     print(f"anchors: {run_dir / 'anchors.pt'} ({asc.num_anchors} labelled embeddings)")
     return result
@@ -533,6 +533,26 @@ def _carla_fpv_bev(cfg: DictConfig) -> dict[str, str]:
     }
 
 
+def _fpv_bev_shifted(cfg: DictConfig) -> dict[str, str]:
+    """``data=fpv_bev_shifted``: the street-view-like shifted set of a recorded split."""
+    from navlab.envs.pointnav.shifted import write_shifted
+
+    d = cfg.data
+    root = Path(d.root)
+    out = write_shifted(
+        root / d.source,
+        root / d.split,
+        per_class=d.per_class,
+        camera_height_m=d.camera_height_m,
+        fov_deg=d.fov_deg,
+        blur_sigma=d.blur_sigma,
+        jpeg_quality=d.jpeg_quality,
+        seed=cfg.seed,
+        shard_size=d.shard_size,
+    )
+    return {d.split: str(out)}
+
+
 def _embedded_sequences(cfg: DictConfig) -> dict[str, str]:
     """``data=embedded_sequences``: embeds the recordings once with the frozen encoder, filling
     the cache that ``navlab-pretrain objective=mdn_rnn`` reads."""
@@ -551,6 +571,7 @@ DATA_BUILDERS: dict[str, Callable[[DictConfig], dict[str, str]]] = {
     "streetlearn_convert": _streetlearn_convert,
     "fpv_bev": _fpv_bev,
     "carla_fpv_bev": _carla_fpv_bev,
+    "fpv_bev_shifted": _fpv_bev_shifted,
     "embedded_sequences": _embedded_sequences,
 }
 
@@ -818,6 +839,96 @@ def plan(cfg: DictConfig) -> None:
         f"route reached {summary['mean_reward']:.2f}, {summary['plan_ms']:.1f} ms per step"
     )
     print(f"metrics: {run_dir / 'metrics.json'}")
+
+
+@hydra.main(version_base="1.3", config_path=CONF, config_name="eval")
+@_reports_errors
+def evaluate(cfg: DictConfig) -> None:
+    """``navlab-eval``: the BEV world model's evaluation tables (thesis Figs. 2.5 and 2.6) for a
+    navlab-pretrain run, on any recorded split."""
+    from navlab.encoders import load_encoder
+    from navlab.probes.bev_eval import (
+        bev_table,
+        evaluate_bev,
+        evaluate_sequences,
+        sequence_table,
+        write_report,
+    )
+    from navlab.rl.robustness import load_anchors
+    from navlab.storage import FrameDataset
+    from navlab.tracking import write_run_manifest
+
+    _setup(cfg.threads)
+    if OmegaConf.is_missing(cfg, "run"):
+        raise ValueError(
+            "run: required, a navlab-pretrain run directory (run=outputs/pretrain/...)"
+        )
+    run = Path(cfg.run)
+    if not (run / "encoder.pt").is_file():
+        raise FileNotFoundError(f"run: no encoder.pt in {run}")
+
+    def optional(name: str):
+        return load_encoder(run / name) if (run / name).is_file() else None
+
+    encoder, decoder = load_encoder(run / "encoder.pt"), optional("decoder.pt")
+    anchors = load_anchors(run / "anchors.pt") if (run / "anchors.pt").is_file() else None
+    root = Path(cfg.root)
+    train, test = FrameDataset(root / cfg.train_split), FrameDataset(root / cfg.split)
+    title = f"{run.name} on {cfg.split} ({root})"
+    if cfg.table == "classes":
+        if anchors is None:
+            raise FileNotFoundError(f"run: no anchors.pt in {run} (navlab-pretrain writes it)")
+        result = evaluate_bev(
+            encoder,
+            train,
+            test,
+            anchors,
+            decoder=decoder,
+            classifier=optional("classifier.pt"),
+            max_frames=cfg.max_frames,
+            seed=cfg.seed,
+        )
+        table = bev_table(result, title=title)
+    elif cfg.table == "sequences":
+        if decoder is None:
+            raise FileNotFoundError(
+                f"run: no decoder.pt in {run}; fit one with objective=bev_decoder encoder=artifact"
+            )
+        q = cfg.sequences
+        memory = None
+        if q.memory is not None:
+            if not Path(q.memory).is_file():
+                raise FileNotFoundError(f"sequences.memory: no file at {q.memory}")
+            memory = load_encoder(q.memory)
+        result = evaluate_sequences(
+            encoder,
+            decoder,
+            train,
+            test,
+            asc=anchors,
+            memory=memory,
+            rho=q.rho,
+            confidence=q.confidence,
+            episodes=q.episodes,
+            min_frames=q.min_frames,
+            corrupt=q.corrupt,
+            max_frames=cfg.max_frames,
+            seed=cfg.seed,
+        )
+        table = sequence_table(result, title=title)
+    else:
+        raise ValueError(f"table: expected classes or sequences, got {cfg.table!r}")
+    out = Path(cfg.paths.output_dir)
+    report = write_report(out / f"{cfg.table}_{cfg.split}", result, table)
+    write_run_manifest(
+        out,
+        task="eval",
+        config=OmegaConf.to_container(cfg, resolve=True),
+        inputs={"train": train.content_hash, "test": test.content_hash},
+        outputs={"report": str(report)},
+    )
+    print(table)
+    print(f"report: {report}")
 
 
 @hydra.main(version_base="1.3", config_path=CONF, config_name="figure")

@@ -168,3 +168,33 @@ def test_planning_over_the_reconstructed_bev(tmp, perception):
     assert len(metrics["episodes"]) == 2 and 0.0 <= metrics["success_rate"] <= 1.0
     assert all(e["steps"] <= 20 for e in metrics["episodes"])
     assert "planning (reconstruction BEV, 2 episodes)" in stdout
+
+
+def test_shifted_set_and_the_evaluation_tables(tmp, perception, memory):
+    run(
+        "navlab-data",
+        tmp,
+        "data=fpv_bev_shifted",
+        "data.per_class=4",
+        f"hydra.run.dir={tmp / 'logs' / 'shifted'}",
+    )
+    classes = run(
+        "navlab-eval", tmp, f"run={perception[0]}", "split=shifted", f"hydra.run.dir={tmp / 'e1'}"
+    )
+    result = json.loads((tmp / "e1" / "classes_shifted.json").read_text())
+    assert all(n <= 4 for n in result["class_frames"].values())
+    assert "| mean |" in classes
+    sequences = run(
+        "navlab-eval",
+        tmp,
+        "table=sequences",
+        f"run={perception[0]}",
+        f"sequences.memory={memory}",
+        "sequences.episodes=1",
+        "sequences.min_frames=10",
+        "sequences.corrupt=0.3",
+        f"hydra.run.dir={tmp / 'e2'}",
+    )
+    rows = json.loads((tmp / "e2" / "sequences_heldout.json").read_text())["rows"]
+    assert [r["mode"] for r in rows] == ["perception", "asc", "tsc", "asc_tsc"]
+    assert "| asc_tsc |" in sequences

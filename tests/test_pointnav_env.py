@@ -112,7 +112,7 @@ def test_a_step_holds_the_action_for_the_control_steps_until_the_next_frame():
         assert not (term or trunc)
         # constant (1.5 m/s, 0.5 rad/s) for k periods: one exact arc of k / 50 s
         assert np.allclose(env.pose, robot.step(before, 1.5, 0.5, dt=k / 50), atol=1e-9)
-        assert np.allclose(obs["control"], [0.75, 0.25])
+        assert np.allclose(obs["control"], [1.5, 0.5])
     env = _env(actions="discrete")
     env.reset(seed=1)
     before = env.pose
@@ -146,7 +146,7 @@ def _drive_expert(env: PointNavEnv, seed: int) -> tuple[list[float], dict, bool,
     while True:
         v, omega = follow(env.robot, env.pose, env.route_waypoints)
         obs, reward, term, trunc, info = env.step(velocity_to_action(env.robot, v, omega))
-        assert np.allclose(obs["control"], [v / 2.0, omega / 2.0], atol=1e-6)
+        assert np.allclose(obs["control"], [v, omega], atol=1e-6)
         rewards.append(reward)
         if term or trunc:
             return rewards, info, term, trunc, start_reached

@@ -11,7 +11,9 @@ columns:                    # batch key: [dataset column, sampler frame key]
   target: [bev, anchor]
 criterion:
   _target_: navlab.pretrain.BEVContrastiveCriterion
-  beta: 1.0
+  # L_R + beta L_InfoNCE. The thesis gives no value; 0.1 measured best of {0, 0.1, 1} on held-out
+  # IoU (NatureCNN, 300 steps, lr 1e-3, 3000 frames: 0.139, 0.290, 0.225; random + decoder 0.243).
+  beta: 0.1
   temperature: 0.1
   decoder:
     _target_: navlab.encoders.BEVDecoder

@@ -107,8 +107,9 @@ class PointNavEnv(Env[dict, np.ndarray]):
     (``"next_waypoint"``: the thesis's "directional vector pointing towards the waypoint";
     D is ``4 * waypoint_spacing_m``, so a waypoint a spacing away reads 0.25, and farther
     than D clips to the bound);
-    ``control`` ``Box(-1, 1, (2,), float32)`` the ``(v / max_linear, omega / max_angular)``
-    applied during the last step (zeros after a reset, when the robot stands still).
+    ``control`` ``Box(-limits, limits, (2,), float32)`` the ``(v, omega)`` in m/s and rad/s
+    applied during the last step (zeros after a reset, when the robot stands still): the units
+    of the recordings' ``action`` column, which the memory model (TSC) learned on.
 
     ## Rewards
     The route's waypoints after its start, N of them ``waypoint_spacing_m`` apart along the road
@@ -233,7 +234,13 @@ class PointNavEnv(Env[dict, np.ndarray]):
             {
                 "pixels": spaces.Box(0, 255, (self.fpv_size, self.fpv_size, 3), np.uint8),
                 "goal": spaces.Box(-1.0, 1.0, (3,), np.float32),
-                "control": spaces.Box(-1.0, 1.0, (2,), np.float32),
+                # The recordings' action units, so a memory model trained on them reads it.
+                "control": spaces.Box(
+                    -np.array([self.robot.max_linear, self.robot.max_angular], np.float32),
+                    np.array([self.robot.max_linear, self.robot.max_angular], np.float32),
+                    (2,),
+                    np.float32,
+                ),
             }
         )
         self._town = first
@@ -406,9 +413,7 @@ class PointNavEnv(Env[dict, np.ndarray]):
             self._advance_waypoints()
             if self._success() or camera_due(self._tick, self.robot.dt):
                 break
-        self._control = np.array(
-            [v / self.robot.max_linear, omega / self.robot.max_angular], np.float32
-        )
+        self._control = np.array([v, omega], np.float32)
         self._steps += 1
         reward = (self._reached - before) * self._point_value
         terminated = self._collided or self._success()
