@@ -165,6 +165,16 @@ class EpochBatches(Sampler[int]):
         if epoch != self.epoch:
             self.epoch, self.start = epoch, 0
 
+    def follow(self, trainer) -> None:
+        """Continues where ``trainer`` (a Lightning Trainer, or None) is: a resumed run gets the
+        rest of its epoch, the batches it would have seen."""
+        if trainer is None:
+            return
+        self.epoch = trainer.current_epoch
+        # "processed": a checkpoint from on_train_batch_end has not counted "completed" yet.
+        done = trainer.fit_loop.epoch_loop.batch_progress.current.processed
+        self.start = done if done < self.num_batches else 0
+
     def __len__(self) -> int:
         return self.num_batches
 
@@ -284,12 +294,7 @@ class AtariPlayDataModule(L.LightningDataModule):
         return DataLoader(dataset, batch_size=None, sampler=order, num_workers=self.num_workers)
 
     def train_dataloader(self) -> DataLoader:
-        if self.trainer is not None:
-            # A resumed run continues its epoch with the batches it would have seen.
-            self.train_order.epoch = self.trainer.current_epoch
-            # "processed": a checkpoint from on_train_batch_end has not counted "completed" yet.
-            done = self.trainer.fit_loop.epoch_loop.batch_progress.current.processed
-            self.train_order.start = done if done < self.train_order.num_batches else 0
+        self.train_order.follow(self.trainer)
         return self._loader(self.train_set, self.train_order)
 
     def val_dataloader(self) -> DataLoader:

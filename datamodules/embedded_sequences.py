@@ -306,11 +306,7 @@ class EmbeddedSequenceDataModule(L.LightningDataModule):
         return DataLoader(dataset, batch_size=None, sampler=order)
 
     def train_dataloader(self) -> DataLoader:
-        if self.trainer is not None:
-            # A resumed run continues its epoch with the batches it would have seen.
-            self.train_order.epoch = self.trainer.current_epoch
-            done = self.trainer.fit_loop.epoch_loop.batch_progress.current.processed
-            self.train_order.start = done if done < self.train_order.num_batches else 0
+        self.train_order.follow(self.trainer)
         return self._loader(self.train_set, self.train_order)
 
     def val_dataloader(self) -> DataLoader:
