@@ -281,6 +281,17 @@ def pointnav_render(tmp: Path) -> dict:
     return measure(tmp)
 
 
+@benchmark
+def bev_modules(tmp: Path) -> dict:
+    """Per-module inference ms of the BEV navigation system (encoder, decoder, LSTM, ASC, TSC,
+    policy, planner and both paths), batch 1 with 1 and all threads, batch 32 frames/s
+    (benchmarks/bev_modules.py)."""
+    from benchmarks.bev_modules import bev_modules as measure
+
+    del tmp
+    return measure()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("names", nargs="*", choices=[[], *BENCHMARKS], default=[])
