@@ -827,7 +827,7 @@ def test_config_keys_are_recorder_arguments():
     cfg = yaml.safe_load(conf.read_text())
     params = set(inspect.signature(record_carla_fpv_bev).parameters)
     builder_keys = {"root", "towns", "frames_per_split", "traffic", "weather", "channels"}
-    builder_keys.add("datamodule")
+    builder_keys |= {"datamodule", "bev_probe"}  # navlab-pretrain's, not the recorder's
     assert set(cfg) - builder_keys <= params, sorted(set(cfg) - builder_keys - params)
     assert set(cfg["traffic"]) == {"vehicles", "walkers"}
     assert all(town_number(t) for towns in cfg["towns"].values() for t in towns)
