@@ -489,6 +489,8 @@ def _fpv_bev(cfg: DictConfig) -> dict[str, str]:
                 bev_metres=d.bev_metres,
                 episode_s=d.episode_s,
                 town_kwargs=town_kwargs,
+                traffic_vehicles=d.traffic.vehicles,
+                traffic_speed_mps=d.traffic.speed_mps,
                 shard_size=d.shard_size,
             )
         )

@@ -20,6 +20,13 @@ episode_s: 30.0       # a random trajectory's length (it ends sooner at a collis
 town:                 # make_town arguments (navlab/envs/pointnav/town.py)
   size: [8, 8]        # tiles east-west, north-south
   tile_m: 20.0
+# Non-player traffic (thesis 2.3.2.1; navlab/envs/pointnav/traffic.py): vehicles driving random
+# routes in the right-hand lanes, shown in the FPV and marked occupied in the BEV. They yield to
+# the robot, which ignores them: running into one ends its episode. Off by default (0: the data
+# of before).
+traffic:
+  vehicles: 0
+  speed_mps: 5.0
 shard_size: 10000
 # Loading (navlab-pretrain): an observation is one RGB FPV view (frame_stack 1), channels 3.
 channels: 3

@@ -37,6 +37,7 @@ from navlab.envs.pointnav.town import (
     layout_class,
     make_town,
 )
+from navlab.envs.pointnav.traffic import Traffic
 
 __all__ = [
     "CAMERA_HZ",
@@ -46,6 +47,7 @@ __all__ = [
     "ROAD_CLASSES",
     "Step",
     "Town",
+    "Traffic",
     "Weather",
     "astar",
     "bev_goal_cell",

@@ -11,10 +11,20 @@ Episode ``e`` is a function of ``(seed, e)`` alone, so a recording that is cut b
 ``num_frames`` (or by a crash) and resumed continues the cut episode and gives the same
 dataset as one uninterrupted run. :func:`write_fpv_bev` holds the columns, the resume logic and
 the row writing; the CARLA recorder (:mod:`.carla_source`) writes through it too.
+
+Optional non-player traffic (``traffic_vehicles``, thesis ch. 2.3.2.1): each episode gets its
+own :class:`~navlab.envs.pointnav.traffic.Traffic`, seeded by ``(seed, e)`` and clear of the
+robot's start. Each frame shows the vehicles where they are at that frame's control step, in
+the FPV and as occupied cells in the BEV (the road layout plus the vehicles: what a planner
+over the BEV has to avoid; ``road_class`` still labels the layout alone). The vehicles yield to
+the robot (they hold rather than drive into it); the robot does not react to them, and running
+into one ends its episode like a static obstacle. With no vehicles the recording is
+byte-identical to one made before traffic existed.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -31,6 +41,7 @@ from navlab.envs.pointnav.robot import (
     CONTROL_HZ,
     DiffDrive,
     Step,
+    disc_overlaps,
     drive,
     random_actions,
     random_goal_route,
@@ -39,6 +50,7 @@ from navlab.envs.pointnav.robot import (
     waypoints,
 )
 from navlab.envs.pointnav.town import Town, make_town
+from navlab.envs.pointnav.traffic import VEHICLE_SIZE_M, YIELD_GAP_M, Traffic
 from navlab.storage import FrameDataset, ShardWriter
 
 RESUME_KEYS = ("seed", "towns", "episodes", "views")
@@ -50,6 +62,7 @@ GOAL_TOL_M = 0.5
 EXPERT_TIME_FACTOR = 3.0
 EXPERT_TIME_MARGIN_S = 5.0
 START_YAW_JITTER = math.pi / 8  # random trajectories start near, not exactly along, the road
+TRAFFIC_STREAM = 1  # episode e's traffic is seeded (seed, e, 1), apart from its route's (seed, e)
 
 
 def _columns(bev_size: int) -> dict[str, Any]:
@@ -87,7 +100,13 @@ def goal_in_robot_frame(pose: np.ndarray, goal_xy: np.ndarray) -> np.ndarray:
 
 
 def plan_episode(
-    town: Town, robot: DiffDrive, rng: np.random.Generator, *, expert: bool, episode_s: float
+    town: Town,
+    robot: DiffDrive,
+    rng: np.random.Generator,
+    *,
+    expert: bool,
+    episode_s: float,
+    traffic: Callable[[np.ndarray], Traffic] | None = None,
 ) -> dict[str, Any]:
     """Rolls out one episode (no rendering) and keeps its camera-frame steps.
 
@@ -97,11 +116,16 @@ def plan_episode(
         rng: draws the route or the start pose and actions.
         expert: an expert route to a goal, else a random trajectory.
         episode_s: length of a random trajectory in seconds (it ends earlier on a collision).
+        traffic: the robot's start pose (3,) -> the episode's vehicles, which must be clear of
+            it; they yield to the robot, and the rollout ends where the robot runs into one
+            (:func:`drive_traffic`).
 
     Returns:
         ``pose`` (F, 3) and ``action`` (F, 2) at the F camera-frame steps, ``goal`` (2,) the
         route's end (for a random trajectory its last collision-free position) and
-        ``reached`` (the expert stopped within the goal tolerance).
+        ``reached`` (the expert stopped within the goal tolerance); with traffic also
+        ``vehicles`` (F, N, 5), the N vehicles' boxes at each row's control step, and
+        ``vehicle_rgb`` (N, 3) their colours.
     """
     if expert:
         points = waypoints(town, random_goal_route(town, rng), WAYPOINT_SPACING_M)
@@ -118,15 +142,53 @@ def plan_episode(
                 goal_tol_m=GOAL_TOL_M,
             )
         )
-        return episode_rows(steps, points[-1])
-    nx, ny = town.size
-    ix, iy = int(rng.integers(nx)), int(rng.integers(ny))
-    mask = int(town.openings[iy, ix])
-    side = int(rng.choice([s for s in range(4) if mask >> s & 1]))
-    yaw = side * math.pi / 2 + rng.uniform(-START_YAW_JITTER, START_YAW_JITTER)
-    pose = np.array([(ix + 0.5) * town.tile_m, (iy + 0.5) * town.tile_m, yaw])
-    actions = random_actions(rng, robot, math.ceil(episode_s * CONTROL_HZ))
-    return episode_rows(list(replay(town, robot, pose, actions)), None)
+        goal = points[-1]
+    else:
+        nx, ny = town.size
+        ix, iy = int(rng.integers(nx)), int(rng.integers(ny))
+        mask = int(town.openings[iy, ix])
+        side = int(rng.choice([s for s in range(4) if mask >> s & 1]))
+        yaw = side * math.pi / 2 + rng.uniform(-START_YAW_JITTER, START_YAW_JITTER)
+        pose = np.array([(ix + 0.5) * town.tile_m, (iy + 0.5) * town.tile_m, yaw])
+        actions = random_actions(rng, robot, math.ceil(episode_s * CONTROL_HZ))
+        steps, goal = list(replay(town, robot, pose, actions)), None
+    if traffic is None:
+        return episode_rows(steps, goal)
+    vehicles = traffic(steps[0].pose)
+    steps, boxes = drive_traffic(steps, vehicles, robot)
+    rows = episode_rows(steps, goal)
+    rows["vehicles"] = boxes[[s.frame_due for s in steps]]
+    rows["vehicle_rgb"] = vehicles.rgb
+    return rows
+
+
+def drive_traffic(
+    steps: Sequence[Step], traffic: Traffic, robot: DiffDrive
+) -> tuple[list[Step], np.ndarray]:
+    """Drives the traffic along a rollout, yielding to the robot, and ends the rollout where
+    the robot runs into a vehicle.
+
+    The robot does not react to vehicles, so its rollout is made without them; the vehicles
+    (:meth:`~navlab.envs.pointnav.traffic.Traffic.advance`) hold wherever they would drive
+    into it, and the first step that ends inside a vehicle becomes the rollout's collision.
+
+    Args:
+        steps: the rollout; step ``i`` runs from time ``i * robot.dt`` to ``(i + 1) * robot.dt``.
+        traffic: the vehicles, clear of the robot's start.
+        robot: the robot, for its footprint and control period.
+
+    Returns:
+        The steps up to the first that runs into a vehicle (that one marked ``collided``), and
+        (len(steps kept), N, 5) the vehicles' boxes at each kept step's start.
+    """
+    s = traffic.start
+    boxes = [traffic.boxes_of(s)]
+    for k, step in enumerate(steps):
+        s, nxt = traffic.advance(s, boxes[-1], robot.dt, step.next_pose[:2], robot.radius_m)
+        if disc_overlaps(step.next_pose[:2], robot.radius_m, nxt):
+            return [*steps[:k], dataclasses.replace(step, collided=True)], np.stack(boxes)
+        boxes.append(nxt)
+    return list(steps), np.stack(boxes[:-1])
 
 
 def episode_rows(steps: Sequence[Step], goal: np.ndarray | None) -> dict[str, Any]:
@@ -185,8 +247,8 @@ class PlannedEpisode(NamedTuple):
     Attributes:
         town: the ``town`` column's value.
         expert: an expert route, else a random trajectory.
-        rows: :func:`episode_rows`' ``pose``, ``action``, ``goal`` and ``reached``, plus any
-            per-row arrays the recorder's renderer needs.
+        rows: :func:`episode_rows`' ``pose``, ``action``, ``goal`` and ``reached``, plus
+            whatever the recorder's renderer needs (per-row arrays, e.g. the vehicles).
     """
 
     town: int
@@ -309,6 +371,8 @@ def record_fpv_bev(
     town_kwargs: Mapping[str, Any] | None = None,
     shard_size: int = 10_000,
     progress: bool = True,
+    traffic_vehicles: int = 0,
+    traffic_speed_mps: float = 5.0,
 ) -> Path:
     """Records ``num_frames`` camera frames of expert and random driving into ``root``.
 
@@ -319,7 +383,9 @@ def record_fpv_bev(
     ``expert``; and the play columns ``reward`` (0), ``terminal`` (the expert reached its goal),
     ``truncated`` (any other end: a collision, the time limit, the end of the recording),
     ``episode`` and ``step`` (the row's index in its episode). Calling again on the same
-    ``root`` with the same settings resumes, continuing a cut episode.
+    ``root`` with the same settings resumes, continuing a cut episode. With traffic the views
+    and BEV show the vehicles and a collision with one ends an episode (module docstring);
+    the columns stay the same.
 
     Args:
         root: the dataset directory.
@@ -335,6 +401,8 @@ def record_fpv_bev(
         town_kwargs: other ``make_town`` arguments (size, tile_m, ...).
         shard_size: frames per shard.
         progress: show a progress bar.
+        traffic_vehicles: vehicles driving in the town during each episode (0: none).
+        traffic_speed_mps: their speed in m/s.
 
     Returns:
         ``root`` as a Path.
@@ -342,44 +410,89 @@ def record_fpv_bev(
     if len(town_seeds) == 0:
         raise ValueError("town_seeds: expected at least one town seed, got none")
     check_recording_args(num_frames, expert_fraction, fpv_size, bev_size, bev_metres, episode_s)
+    if not isinstance(traffic_vehicles, int | np.integer) or traffic_vehicles < 0:
+        raise ValueError(f"traffic_vehicles: expected an int >= 0, got {traffic_vehicles!r}")
+    if not (math.isfinite(traffic_speed_mps) and traffic_speed_mps > 0):
+        raise ValueError(f"traffic_speed_mps: expected > 0 m/s, got {traffic_speed_mps}")
     seeds = [int(s) for s in town_seeds]
     kwargs = dict(town_kwargs or {})
     robot = DiffDrive()
+    towns: dict[int, Town] = {}
+
+    def get_town(town_seed: int) -> Town:
+        if town_seed not in towns:
+            towns[town_seed] = make_town(town_seed, **kwargs)
+        return towns[town_seed]
+
+    episodes: dict[str, Any] = {
+        "expert_fraction": expert_fraction,
+        "random_s": episode_s,
+        "expert_speed": EXPERT_SPEED,
+        "robot": {k: getattr(robot, k) for k in robot.__dataclass_fields__},
+    }
+    if traffic_vehicles:  # absent without traffic: older recordings still resume
+        episodes["traffic"] = {
+            "vehicles": int(traffic_vehicles),
+            "speed_mps": float(traffic_speed_mps),
+            "size_m": list(VEHICLE_SIZE_M),
+            "yield_gap_m": YIELD_GAP_M,
+        }
+        for town_seed in seeds:  # refuses roads too narrow for the vehicles before writing
+            Traffic(get_town(town_seed), 0, 0)
     # A JSON round trip: the stored manifest is compared with this on resume.
     meta: dict[str, Any] = json.loads(
         json.dumps(
             {
                 "seed": seed,
                 "towns": {"seeds": seeds, "kwargs": kwargs},
-                "episodes": {
-                    "expert_fraction": expert_fraction,
-                    "random_s": episode_s,
-                    "expert_speed": EXPERT_SPEED,
-                    "robot": {k: getattr(robot, k) for k in robot.__dataclass_fields__},
-                },
+                "episodes": episodes,
                 "views": {"fpv_size": fpv_size, "bev_size": bev_size, "bev_metres": bev_metres},
                 "rows": "15 Hz camera frames of 50 Hz control: FPV (3, H, W), bev, pose, goal",
                 "versions": {"navlab": navlab.__version__},
             }
         )
     )
-    towns: dict[int, Town] = {}
 
     def plan(e: int) -> PlannedEpisode:
         rng = np.random.default_rng([seed, e])
         town_seed = seeds[e % len(seeds)]
-        if town_seed not in towns:
-            towns[town_seed] = make_town(town_seed, **kwargs)
+        town = get_town(town_seed)
         expert = bool(rng.random() < expert_fraction)
-        rows = plan_episode(towns[town_seed], robot, rng, expert=expert, episode_s=episode_s)
+
+        def traffic(start: np.ndarray) -> Traffic:
+            return Traffic(
+                town,
+                int(traffic_vehicles),
+                (seed, e, TRAFFIC_STREAM),
+                speed_mps=float(traffic_speed_mps),
+                clear_of=(float(start[0]), float(start[1]), robot.radius_m),
+            )
+
+        rows = plan_episode(
+            town,
+            robot,
+            rng,
+            expert=expert,
+            episode_s=episode_s,
+            traffic=traffic if traffic_vehicles else None,
+        )
         return PlannedEpisode(town_seed, expert, rows)
 
     def render(
-        planned: PlannedEpisode, _: slice, pose: np.ndarray
+        planned: PlannedEpisode, steps: slice, pose: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         town = towns[planned.town]
-        fpv = [render_fpv(town, p, width=fpv_size, height=fpv_size) for p in pose]
-        bev = [render_bev(town, p, size=bev_size, metres=bev_metres) for p in pose]
+        rows = planned.rows
+        vehicles = rows["vehicles"][steps] if "vehicles" in rows else [None] * len(pose)
+        rgb = rows.get("vehicle_rgb")
+        fpv, bev = [], []
+        for p, boxes in zip(pose, vehicles, strict=True):
+            fpv.append(
+                render_fpv(
+                    town, p, width=fpv_size, height=fpv_size, extra_boxes=boxes, extra_rgb=rgb
+                )
+            )
+            bev.append(render_bev(town, p, size=bev_size, metres=bev_metres, extra_boxes=boxes))
         road_class = np.array([town.road_class_at(*p) for p in pose], np.int64)
         return np.stack(fpv).transpose(0, 3, 1, 2), np.stack(bev), road_class
 

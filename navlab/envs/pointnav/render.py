@@ -26,6 +26,13 @@ which they reach at ``max_dist_m``: a box pixel is at least as far along its 3D 
 ground-track entry, so a box crossing the cull distance leaves the pixel unchanged.
 :func:`render_fpv_reference` renders the same image one 3D ray per pixel, the slow reference
 of its parity test.
+
+Moving obstacles (:class:`~navlab.envs.pointnav.traffic.Traffic`): every renderer takes
+``extra_boxes`` (K, 5), drawn with the town's own boxes (``extra_rgb`` (K, 3) their colours in
+the FPV) without rebuilding the town's rasters. The BEV tests its cell centres against them
+exactly. The FPV's nearest-entry rule needs them disjoint from the town's boxes; among
+themselves they may overlap where the camera is below their tops (then each box shows only its
+front face, and the nearest front face is the first hit).
 """
 
 from __future__ import annotations
@@ -56,8 +63,33 @@ def _bev_offsets(size: int, metres: float) -> tuple[np.ndarray, np.ndarray]:
     return np.repeat(forward[:, None], size, axis=1), np.repeat(right[None, :], size, axis=0)
 
 
+def _check_extra(
+    extra_boxes: np.ndarray | None, extra_rgb: np.ndarray | None, caller: str, rgb: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """(K, 5) float64 boxes and (K, 3) float32 colours (zeros when ``rgb`` is not needed)."""
+    if extra_boxes is None:
+        if extra_rgb is not None:
+            raise ValueError(f"{caller}: extra_rgb given without extra_boxes")
+        return np.zeros((0, 5)), np.zeros((0, 3), np.float32)
+    boxes = np.asarray(extra_boxes, dtype=np.float64)
+    if boxes.ndim != 2 or boxes.shape[1] != 5:
+        raise ValueError(f"{caller}: extra_boxes must be (K, 5), got shape {boxes.shape}")
+    if not rgb:
+        return boxes, np.zeros((len(boxes), 3), np.float32)
+    colours = None if extra_rgb is None else np.asarray(extra_rgb, dtype=np.float32)
+    if colours is None or colours.shape != (len(boxes), 3):
+        got = None if colours is None else colours.shape
+        raise ValueError(f"{caller}: extra_rgb must be ({len(boxes)}, 3), got {got}")
+    return boxes, colours
+
+
 def render_bev(
-    town: Town, pose: tuple[float, float, float], *, size: int = 64, metres: float = 32.0
+    town: Town,
+    pose: tuple[float, float, float],
+    *,
+    size: int = 64,
+    metres: float = 32.0,
+    extra_boxes: np.ndarray | None = None,
 ) -> np.ndarray:
     """Robot-centred binary occupancy, forward up.
 
@@ -66,6 +98,8 @@ def render_bev(
         pose: (x, y, yaw) of the robot.
         size: image side in cells, >= 1.
         metres: side of the covered square in metres, > 0.
+        extra_boxes: (K, 5) more obstacles (e.g. vehicles), occupied where a cell centre is
+            inside one (half-open like the town's boxes).
 
     Returns:
         (size, size) uint8, 1 where occupied or outside the town.
@@ -75,13 +109,21 @@ def render_bev(
     if not metres > 0:
         raise ValueError(f"render_bev: metres must be > 0, got {metres}")
     x, y, yaw = _check_pose(pose, "render_bev")
+    extra, _ = _check_extra(extra_boxes, None, "render_bev", rgb=False)
     forward, right = _bev_offsets(int(size), float(metres))
     c, s = math.cos(yaw), math.sin(yaw)
-    ix = np.floor((x + forward * c + right * s) / RASTER_M).astype(np.int64)
-    iy = np.floor((y + forward * s - right * c) / RASTER_M).astype(np.int64)
+    wx, wy = x + forward * c + right * s, y + forward * s - right * c
+    ix = np.floor(wx / RASTER_M).astype(np.int64)
+    iy = np.floor(wy / RASTER_M).astype(np.int64)
     occ = town.occupancy
     inside = (ix >= 0) & (ix < occ.shape[1]) & (iy >= 0) & (iy < occ.shape[0])
     hit = occ[iy.clip(0, occ.shape[0] - 1), ix.clip(0, occ.shape[1] - 1)]
+    # only the extra boxes that reach the BEV's circumcircle are tested cell by cell
+    reach = metres / math.sqrt(2)
+    gap_x = np.maximum(np.maximum(extra[:, 0] - x, x - extra[:, 2]), 0.0)
+    gap_y = np.maximum(np.maximum(extra[:, 1] - y, y - extra[:, 3]), 0.0)
+    for x0, y0, x1, y1, _ in extra[np.hypot(gap_x, gap_y) < reach]:
+        hit |= (x0 <= wx) & (wx < x1) & (y0 <= wy) & (wy < y1)
     return (hit | ~inside).astype(np.uint8)
 
 
@@ -104,6 +146,8 @@ def render_fpv(
     camera_height_m: float = 1.0,
     max_dist_m: float = 100.0,
     max_boxes_per_column: int = 16,
+    extra_boxes: np.ndarray | None = None,
+    extra_rgb: np.ndarray | None = None,
 ) -> np.ndarray:
     """First-person RGB view by ray casting the town's ground and boxes.
 
@@ -116,6 +160,8 @@ def render_fpv(
         camera_height_m: camera height above the ground, > 0.
         max_dist_m: far plane in metres (everything fades into the sky there), > 0.
         max_boxes_per_column: the nearest boxes per image column that are drawn, >= 1.
+        extra_boxes: (K, 5) more boxes (e.g. vehicles), disjoint from the town's.
+        extra_rgb: (K, 3) their colours in [0, 1]; required with extra_boxes.
 
     Returns:
         (height, width, 3) uint8 RGB, row 0 at the top.
@@ -135,6 +181,7 @@ def render_fpv(
             f"{max_dist_m}"
         )
     x, y, yaw = _check_pose(pose, "render_fpv")
+    boxes, box_rgb = _scene(town, extra_boxes, extra_rgb, "render_fpv")
     across, up = _camera_rays(int(width), int(height), float(fov_deg))
     c, s = math.cos(yaw), math.sin(yaw)
     dx = c + across * s  # (W,) ground-plane ray direction per column, forward component 1
@@ -146,7 +193,7 @@ def render_fpv(
     top_shade = amb + (1 - amb) * max(sun[2], 0.0)
 
     t_in, t_out, top, side_shade, rgb = _column_boxes(
-        town, x, y, c, s, dx, dy, max_dist_m, int(max_boxes_per_column), sun, amb
+        boxes, box_rgb, x, y, c, s, dx, dy, max_dist_m, int(max_boxes_per_column), sun, amb
     )
     # (W, K) run of rows each box covers, in units of ray z per unit forward
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -187,8 +234,19 @@ def render_fpv(
     return (np.clip(out, 0.0, 1.0) * 255 + 0.5).astype(np.uint8)
 
 
+def _scene(
+    town: Town, extra_boxes: np.ndarray | None, extra_rgb: np.ndarray | None, caller: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """The town's boxes (M, 5) and colours (M, 3), followed by the extra ones."""
+    if extra_boxes is None and extra_rgb is None:
+        return town.boxes, town.box_rgb
+    extra, rgb = _check_extra(extra_boxes, extra_rgb, caller, rgb=True)
+    return np.concatenate([town.boxes, extra]), np.concatenate([town.box_rgb, rgb])
+
+
 def _column_boxes(
-    town: Town,
+    boxes: np.ndarray,
+    box_rgb: np.ndarray,
     x: float,
     y: float,
     c: float,
@@ -203,13 +261,14 @@ def _column_boxes(
     """The k nearest boxes each column's ground-plane ray crosses (slab test).
 
     Args:
+        boxes: (M, 5) boxes; box_rgb: (M, 3) their colours.
         dx, dy: (W,) column ray directions.
 
     Returns:
         (W, k) entry and exit ray parameters (inf entry where there is no box), box heights,
         side-face shading, and (W, k, 3) colours.
     """
-    b = town.boxes
+    b = boxes
     rx0, ry0, rx1, ry1 = b[:, 0] - x, b[:, 1] - y, b[:, 2] - x, b[:, 3] - y
     nearest = np.hypot(np.clip(0.0, rx0, rx1), np.clip(0.0, ry0, ry1))
     ahead = np.maximum(rx0 * c, rx1 * c) + np.maximum(ry0 * s, ry1 * s) > 0
@@ -247,7 +306,7 @@ def _column_boxes(
         t_out.astype(f32),
         b[idx, 4].astype(f32),
         shade.astype(f32),
-        town.box_rgb[idx],
+        box_rgb[idx],
     )
 
 
@@ -271,6 +330,8 @@ def render_fpv_reference(
     fov_deg: float = 90.0,
     camera_height_m: float = 1.0,
     max_dist_m: float = 100.0,
+    extra_boxes: np.ndarray | None = None,
+    extra_rgb: np.ndarray | None = None,
 ) -> np.ndarray:
     """Slow, obviously-correct :func:`render_fpv`: one full 3D ray per pixel, every box tested.
 
@@ -286,11 +347,15 @@ def render_fpv_reference(
         fov_deg: horizontal field of view in degrees.
         camera_height_m: camera height above the ground, > 0.
         max_dist_m: far plane in metres, > 0.
+        extra_boxes: (K, 5) more boxes, as for :func:`render_fpv`.
+        extra_rgb: (K, 3) their colours.
 
     Returns:
         (height, width, 3) uint8 RGB, row 0 at the top.
     """
-    rgb, _ = _trace_reference(town, pose, width, height, fov_deg, camera_height_m, max_dist_m)
+    rgb, _ = _trace_reference(
+        town, pose, width, height, fov_deg, camera_height_m, max_dist_m, extra_boxes, extra_rgb
+    )
     return (np.clip(rgb, 0.0, 1.0) * 255 + 0.5).astype(np.uint8)
 
 
@@ -305,15 +370,18 @@ def _trace_reference(
     fov_deg: float,
     camera_height_m: float,
     max_dist_m: float,
+    extra_boxes: np.ndarray | None = None,
+    extra_rgb: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-pixel colours and what each pixel sees, for :func:`render_fpv_reference`.
 
     Returns:
         (height, width, 3) float colours before quantisation, and (height, width) int64 labels:
         ``-1`` sky, ``-2 - c`` ground of class c, ``8 * m + f`` face f of box m (f: 0 the
-        x-facing side, 1 the y-facing side, 2 the top).
+        x-facing side, 1 the y-facing side, 2 the top; the extra boxes follow the town's).
     """
     x, y, yaw = _check_pose(pose, "render_fpv_reference")
+    boxes, box_rgb = _scene(town, extra_boxes, extra_rgb, "render_fpv_reference")
     origin = (x, y, float(camera_height_m))
     focal = (width / 2) / math.tan(math.radians(fov_deg) / 2)
     forward = (math.cos(yaw), math.sin(yaw))
@@ -326,12 +394,14 @@ def _trace_reference(
             u = (height / 2 - i - 0.5) / focal
             # unnormalised, forward component 1 (the pinhole's image plane at unit distance)
             d = (forward[0] + a * right[0], forward[1] + a * right[1], u)
-            rgb[i, j], labels[i, j] = _shade_ray(town, origin, d, max_dist_m)
+            rgb[i, j], labels[i, j] = _shade_ray(town, boxes, box_rgb, origin, d, max_dist_m)
     return rgb, labels
 
 
 def _shade_ray(
     town: Town,
+    boxes: np.ndarray,
+    box_rgb: np.ndarray,
     origin: tuple[float, float, float],
     d: tuple[float, float, float],
     max_dist_m: float,
@@ -345,7 +415,7 @@ def _shade_ray(
         cls = _ground_at(town, origin[0] + best_t * d[0], origin[1] + best_t * d[1])
         label, base, normal = -2 - cls, w.ground_rgb[cls], (0.0, 0.0, 1.0)
     horizontal = math.hypot(d[0], d[1])
-    for m, (x0, y0, x1, y1, top) in enumerate(town.boxes):
+    for m, (x0, y0, x1, y1, top) in enumerate(boxes):
         spans = [
             _slab(origin[0], d[0], x0, x1),
             _slab(origin[1], d[1], y0, y1),
@@ -366,7 +436,7 @@ def _shade_ray(
         axis = max(range(3), key=lambda k: spans[k][0])
         n = [0.0, 0.0, 0.0]
         n[axis] = -math.copysign(1.0, d[axis])  # the entered face faces against the ray
-        best_t, label, base, normal = t_near, 8 * m + axis, town.box_rgb[m], tuple(n)
+        best_t, label, base, normal = t_near, 8 * m + axis, box_rgb[m], tuple(n)
     # the sky in this direction: fog colour at the horizon to sky_rgb where the ray climbs 1 per
     # unit forward (and the fog colour below the horizon)
     sky = fog + (w.sky_rgb * w.brightness - fog) * min(max(d[2], 0.0), 1.0)

@@ -104,10 +104,25 @@ class DiffDrive:
         width, height = town.extent_m
         if x - r < 0 or y - r < 0 or x + r > width or y + r > height:
             return True
-        b = town.boxes
-        dx = np.maximum(np.maximum(b[:, 0] - x, x - b[:, 2]), 0.0)
-        dy = np.maximum(np.maximum(b[:, 1] - y, y - b[:, 3]), 0.0)
-        return bool((dx * dx + dy * dy < r * r).any())
+        return bool(disc_overlaps(np.array([x, y]), r, town.boxes))
+
+
+def disc_overlaps(xy: np.ndarray, radius: float, boxes: np.ndarray) -> np.ndarray:
+    """Whether discs overlap any of their boxes (exact disc-versus-box distance).
+
+    Args:
+        xy: (..., 2) disc centres.
+        radius: disc radius.
+        boxes: (..., M, 5) ``[xmin, ymin, xmax, ymax, height]`` per disc, or (M, 5) shared.
+
+    Returns:
+        (...) bool, True where the disc comes closer than ``radius`` to a box's footprint.
+    """
+    x, y = np.asarray(xy)[..., 0, None], np.asarray(xy)[..., 1, None]
+    b = np.asarray(boxes)
+    dx = np.maximum(np.maximum(b[..., 0] - x, x - b[..., 2]), 0.0)
+    dy = np.maximum(np.maximum(b[..., 1] - y, y - b[..., 3]), 0.0)
+    return (dx * dx + dy * dy < radius * radius).any(axis=-1)
 
 
 def _wrap(angle: float) -> float:
