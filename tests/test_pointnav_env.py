@@ -292,3 +292,31 @@ def test_the_env_config_builds_the_env():
     assert set(cfg.extra_keys) <= set(obs)
     assert cfg.channels == 3 * cfg.frame_stack == obs["pixels"].shape[-1]
     assert env.town_seeds == list(range(8)) and env.town.size == (8, 8)
+
+
+def test_traffic_shows_in_the_views_and_running_into_a_vehicle_is_a_collision():
+    env = _env(actions="discrete", traffic_vehicles=30)
+    plain = _env(actions="discrete")
+    obs, _ = env.reset(seed=5)
+    plain_obs, _ = plain.reset(seed=5)
+    assert np.array_equal(env.pose, plain.pose)  # traffic draws after the episode's route
+    cars = env._cars
+    assert cars.shape == (30, 5)
+    # the vehicles are drawn: the views differ from the same episode without them somewhere
+    assert not np.array_equal(env.bev(), plain.bev()) or not np.array_equal(
+        obs["pixels"], plain_obs["pixels"]
+    )
+    # a vehicle put in front of the robot blocks it: driving forward ends in a collision
+    x, y, yaw = env.pose
+    ahead = np.array([x + 1.0 * math.cos(yaw), y + 1.0 * math.sin(yaw)])
+    env._cars = cars.copy()
+    env._cars[0] = [ahead[0] - 0.5, ahead[1] - 0.5, ahead[0] + 0.5, ahead[1] + 0.5, 1.5]
+    env._traffic.advance = lambda s, boxes, *args, **kwargs: (s, boxes)  # parked
+    for _ in range(20):
+        _, _, terminated, _, info = env.step(1)
+        if terminated:
+            break
+    assert terminated and info["collided"] == 1 and info["success"] == 0
+    again = _env(actions="discrete", traffic_vehicles=30)
+    again.reset(seed=5)
+    assert np.array_equal(again._cars, cars)

@@ -32,3 +32,6 @@ kwargs:   # PointNavEnv arguments
   # What the goal vector points at: next_waypoint, the thesis's "directional vector pointing
   # towards the waypoint", or route_end (the bare point goal).
   goal_target: next_waypoint
+  # Non-player vehicles in the right-hand lanes (yield to the robot; hitting one ends the episode)
+  traffic_vehicles: 0
+  traffic_speed_mps: 5.0

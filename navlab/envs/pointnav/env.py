@@ -23,11 +23,13 @@ from navlab.envs.pointnav.render import render_bev, render_fpv
 from navlab.envs.pointnav.robot import (
     DiffDrive,
     camera_due,
+    disc_overlaps,
     random_goal_route,
     start_pose,
     waypoints,
 )
 from navlab.envs.pointnav.town import Town, make_town
+from navlab.envs.pointnav.traffic import Traffic
 
 # (name, throttle, steer) of each discrete action; steer > 0 turns left (counter-clockwise).
 DISCRETE_ACTIONS: tuple[tuple[str, float, float], ...] = (
@@ -128,8 +130,8 @@ class PointNavEnv(Env[dict, np.ndarray]):
 
     ## Episode End
     Terminates when the goal is reached (``info["success"]`` 1) or at a collision
-    (``info["collided"]`` 1; the robot stays at its last collision-free pose), checked at every
-    control step; truncated after ``max_steps`` steps. ``info`` holds numbers only:
+    (``info["collided"]`` 1, with a building, a prop or a vehicle; the robot stays at its last
+    collision-free pose), checked at every control step; truncated after ``max_steps`` steps. ``info`` holds numbers only:
     ``waypoints_reached``, ``waypoints_total`` (N), ``success``, ``collided``,
     ``distance_to_goal_m`` (straight line to the route's end) and ``town_seed``.
 
@@ -152,6 +154,10 @@ class PointNavEnv(Env[dict, np.ndarray]):
         min_route_tiles: least tiles on a route, start and goal included, >= 2.
         max_route_tiles: most tiles on a route (None: no limit).
         goal_target: ``"route_end"`` or ``"next_waypoint"``, what ``goal`` points at.
+        traffic_vehicles: non-player vehicles (:class:`~navlab.envs.pointnav.traffic.Traffic`,
+            seeded by the reset): they drive the right-hand lanes, yield to the robot, show in
+            the FPV and the BEV, and running into one is a collision; 0: none.
+        traffic_speed_mps: their cruise speed.
         render_mode: None or ``"rgb_array"``.
         render_bev: :meth:`render` also shows the BEV.
     """
@@ -171,6 +177,8 @@ class PointNavEnv(Env[dict, np.ndarray]):
         min_route_tiles: int = 2,
         max_route_tiles: int | None = 4,
         goal_target: str = "route_end",
+        traffic_vehicles: int = 0,
+        traffic_speed_mps: float = 5.0,
         render_mode: str | None = None,
         render_bev: bool = False,
     ) -> None:
@@ -191,6 +199,7 @@ class PointNavEnv(Env[dict, np.ndarray]):
             ("fpv_size", fpv_size, 1),
             ("max_steps", max_steps, 1),
             ("min_route_tiles", min_route_tiles, 2),
+            ("traffic_vehicles", traffic_vehicles, 0),
         ):
             if not isinstance(value, int | np.integer) or value < least:
                 raise ValueError(f"PointNavEnv: {name} must be an int >= {least}, got {value!r}")
@@ -218,6 +227,7 @@ class PointNavEnv(Env[dict, np.ndarray]):
         self.min_route_tiles = int(min_route_tiles)
         self.max_route_tiles = None if max_route_tiles is None else int(max_route_tiles)
         self.goal_target = goal_target
+        self.traffic_vehicles, self.traffic_speed_mps = int(traffic_vehicles), traffic_speed_mps
         self.robot = DiffDrive()
         self._towns: dict[int, Town] = {}
         first = self._get_town(self.town_seeds[0])  # also checks the make_town arguments
@@ -253,6 +263,9 @@ class PointNavEnv(Env[dict, np.ndarray]):
         self._tick = 0  # control steps since the reset
         self._steps = 0
         self._collided = False
+        self._traffic: Traffic | None = None
+        self._travelled = np.zeros(0)  # each vehicle's arc length along its route
+        self._cars: np.ndarray | None = None  # (N, 5) vehicle boxes now, None without traffic
 
     def _get_town(self, seed: int) -> Town:
         if seed not in self._towns:
@@ -297,7 +310,9 @@ class PointNavEnv(Env[dict, np.ndarray]):
             (size, size) uint8, 1 where occupied or outside the town, forward up.
         """
         self._route()
-        return render_bev(self._town, tuple(self._pose), size=size, metres=metres)
+        return render_bev(
+            self._town, tuple(self._pose), size=size, metres=metres, extra_boxes=self._cars
+        )
 
     def velocity(self, action: np.ndarray | int) -> tuple[float, float]:
         """The (v, omega) an action of this env's action space commands.
@@ -334,10 +349,18 @@ class PointNavEnv(Env[dict, np.ndarray]):
     def _success(self) -> bool:
         return self._reached == len(self._points) - 1
 
-    def _obs(self) -> dict[str, np.ndarray]:
-        pixels = render_fpv(
-            self._town, tuple(self._pose), width=self.fpv_size, height=self.fpv_size
+    def _fpv(self) -> np.ndarray:
+        return render_fpv(
+            self._town,
+            tuple(self._pose),
+            width=self.fpv_size,
+            height=self.fpv_size,
+            extra_boxes=self._cars,
+            extra_rgb=None if self._traffic is None else self._traffic.rgb,
         )
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        pixels = self._fpv()
         if self.goal_target == "route_end":
             target, reach = self._points[-1], math.hypot(*self._town.extent_m)
         else:
@@ -388,6 +411,17 @@ class PointNavEnv(Env[dict, np.ndarray]):
                 f"narrow for {START_JITTER_M} m of start jitter"
             )
         self._pose = pose
+        self._traffic, self._cars = None, None
+        if self.traffic_vehicles:
+            self._traffic = Traffic(
+                self._town,
+                self.traffic_vehicles,
+                int(rng.integers(2**63)),
+                speed_mps=self.traffic_speed_mps,
+                clear_of=(pose[0], pose[1], self.robot.radius_m),
+            )
+            self._travelled = self._traffic.start
+            self._cars = self._traffic.boxes_of(self._travelled)
         self._control = np.zeros(2, np.float32)
         self._reached = 0
         self._advance_waypoints()  # only a waypoint spacing under the radius reaches one here
@@ -406,7 +440,15 @@ class PointNavEnv(Env[dict, np.ndarray]):
         while True:
             nxt = self.robot.step(self._pose, v, omega)
             self._tick += 1
-            if self.robot.collides(self._town, nxt):
+            if self._traffic is not None:
+                # Vehicles yield to where the robot is going; running into one is a collision.
+                self._travelled, self._cars = self._traffic.advance(
+                    self._travelled, self._cars, self.robot.dt, nxt[:2], self.robot.radius_m
+                )
+            hit_car = self._cars is not None and disc_overlaps(
+                nxt[:2], self.robot.radius_m, self._cars
+            )
+            if self.robot.collides(self._town, nxt) or hit_car:
                 self._collided = True
                 break
             self._pose = nxt
@@ -424,7 +466,7 @@ class PointNavEnv(Env[dict, np.ndarray]):
         if self.render_mode is None:
             return None
         self._route()
-        fpv = render_fpv(self._town, tuple(self._pose), width=self.fpv_size, height=self.fpv_size)
+        fpv = self._fpv()
         if not self.render_bev:
             return fpv
         size = self.fpv_size
