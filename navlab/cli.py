@@ -242,7 +242,7 @@ def pretrain(cfg: DictConfig) -> None:
     )
     print(f"encoder: {artifact} (reloaded with load_encoder: max |embedding diff| = {diff:g})")
     for name, (path, _) in heads.items():
-        print(f"{name + ':':<9}{path}")
+        print(f"{name}: {path}")
     print(f"logs:    {run_dir}")
 
 

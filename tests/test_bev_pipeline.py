@@ -81,6 +81,35 @@ def test_perception_run_writes_encoder_decoder_anchors_and_the_class_table(perce
     assert "prototype acc" in stdout and "anchors.pt" in stdout
 
 
+@pytest.mark.parametrize(
+    ("objective", "head", "accuracy"),
+    [
+        ("vae", "decoder.pt", "prototype_accuracy"),
+        ("bev_classifier", "classifier.pt", "classifier_accuracy"),
+    ],
+)
+def test_baselines_write_their_heads_and_score_with_them(tmp, objective, head, accuracy):
+    run_dir = tmp / objective
+    run(
+        "navlab-pretrain",
+        tmp,
+        f"objective={objective}",
+        "data=fpv_bev",
+        "encoder=nature_cnn",
+        "encoder.embedding_dim=32",
+        f"hydra.run.dir={run_dir}",
+        "trainer.max_steps=2",
+        "trainer.max_epochs=-1",
+        "data.datamodule.batch_size=8",
+        "data.bev_probe.max_frames=60",
+        *BEV,
+    )
+    out = load_encoder(run_dir / head)(torch.zeros(2, 32))
+    assert out.shape == ((2, 1, 16, 16) if head == "decoder.pt" else (2, 6))
+    table = json.loads((run_dir / "bev_probe.json").read_text())
+    assert set(table[accuracy]["per_class"]) == set(table["class_frames"])
+
+
 def test_decoder_only_fit_keeps_the_artifact_encoder_frozen(tmp, perception):
     source = perception[0] / "encoder.pt"
     run_dir = tmp / "decoder_only"

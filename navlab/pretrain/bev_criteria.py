@@ -145,6 +145,19 @@ class VAECriterion(nn.Module):
         return self.head
 
 
+class ClassifierHead(nn.Linear):
+    """The classifier baseline's linear head, embedding (B, D) -> class logits (B, K); its
+    ``config`` rebuilds it, so it is saved and loaded as an artifact (``classifier.pt``)."""
+
+    @property
+    def config(self) -> dict[str, object]:
+        return {
+            "_target_": f"{type(self).__module__}.{type(self).__qualname__}",
+            "in_features": self.in_features,
+            "out_features": self.out_features,
+        }
+
+
 class BEVClassifierCriterion(nn.Module):
     """The classifier baseline: a linear head on the embedding, cross-entropy on the road class.
 
@@ -155,7 +168,7 @@ class BEVClassifierCriterion(nn.Module):
 
     def __init__(self, embedding_dim: int, num_classes: int = 6) -> None:
         super().__init__()
-        self.head = nn.Linear(embedding_dim, num_classes)
+        self.head = ClassifierHead(embedding_dim, num_classes)
 
     def forward(
         self, encoder: nn.Module, batch: dict[str, torch.Tensor]

@@ -131,9 +131,9 @@ class PointNavEnv(Env[dict, np.ndarray]):
     ## Episode End
     Terminates when the goal is reached (``info["success"]`` 1) or at a collision
     (``info["collided"]`` 1, with a building, a prop or a vehicle; the robot stays at its last
-    collision-free pose), checked at every control step; truncated after ``max_steps`` steps. ``info`` holds numbers only:
-    ``waypoints_reached``, ``waypoints_total`` (N), ``success``, ``collided``,
-    ``distance_to_goal_m`` (straight line to the route's end) and ``town_seed``.
+    collision-free pose), checked at every control step; truncated after ``max_steps`` steps.
+    ``info`` holds numbers only: ``waypoints_reached``, ``waypoints_total`` (N), ``success``,
+    ``collided``, ``distance_to_goal_m`` (straight line to the route's end) and ``town_seed``.
 
     ## Rendering
     ``render_mode="rgb_array"``: :meth:`render` returns the FPV; with ``render_bev`` the
