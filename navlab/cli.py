@@ -564,6 +564,98 @@ def _embedded_sequences(cfg: DictConfig) -> dict[str, str]:
     return {"embeddings": f"{cfg.data.datamodule.cache_dir} ({len(frames.z)} frames)"}
 
 
+def _campus_synthetic(cfg: DictConfig) -> dict[str, str]:
+    """``data=campus_synthetic``: synthetic campus bags with ground truth and extrinsics.json."""
+    from navlab.campus import write_synthetic_session
+    from navlab.storage import atomic_write_json
+
+    d = cfg.data
+    out = Path(d.out)
+    truth = write_synthetic_session(
+        out,
+        seed=d.seed,
+        cameras=d.cameras,
+        seconds=d.seconds,
+        still_s=d.still_s,
+        width=d.width,
+        height=d.height,
+        image_format=d.image_format,
+        formats=list(d.formats),
+    )
+    extrinsics = {str(k): T.tolist() for k, T in truth.T_lidar_cam.items()}
+    atomic_write_json(out / "extrinsics.json", extrinsics)
+    return {name: str(path) for name, path in truth.bags.items()}
+
+
+def _campus_ingest(cfg: DictConfig) -> dict[str, str]:
+    """``data=campus_ingest``: ROS bags -> a campus session, then its cameras' offsets."""
+    import json
+
+    from navlab.campus.ingest import ingest
+    from navlab.campus.sync import estimate_offsets
+
+    d = cfg.data
+    topics = OmegaConf.to_container(d.topics, resolve=True)
+    extrinsics = d.extrinsics
+    if isinstance(extrinsics, str):
+        path = Path(extrinsics)
+        if not path.is_file():
+            raise FileNotFoundError(f"data.extrinsics: no extrinsics file at {path}")
+        extrinsics = json.loads(path.read_text())
+    else:
+        extrinsics = OmegaConf.to_container(extrinsics, resolve=True) or {}
+    # Command-line overrides give string keys.
+    out = ingest(
+        list(d.bags),
+        Path(d.out),
+        cameras={int(k): v for k, v in topics["cameras"].items()},
+        lidar=topics["lidar"],
+        odometry=topics["odometry"],
+        camera_info={int(k): v for k, v in (topics.get("camera_info") or {}).items()},
+        extrinsics={int(k): v for k, v in extrinsics.items()},
+        jpeg_quality=d.jpeg_quality,
+        overwrite=d.overwrite,
+    )
+    offsets = estimate_offsets(out, **OmegaConf.to_container(d.sync, resolve=True))
+    log.info("camera offsets (s, + camera clock = LiDAR clock): %s", offsets)
+    return {"campus_session": str(out)}
+
+
+def _campus_sectors(cfg: DictConfig) -> dict[str, str]:
+    """``data=campus_sectors``: sectors, their maps and the sequence graph of a session."""
+    from navlab.campus.sectors import SEQUENCE_GRAPH
+    from navlab.campus.session import build_sectors
+
+    d = cfg.data
+    sectors = build_sectors(
+        d.session,
+        images_per_sector=d.images_per_sector,
+        maps=OmegaConf.to_container(d.maps, resolve=True),
+    )
+    log.info("%d sectors", len(sectors))
+    return {"sequence_graph": str(Path(d.session) / SEQUENCE_GRAPH)}
+
+
+def _campus_labels(cfg: DictConfig) -> dict[str, str]:
+    """``data=campus_labels``: per-scan labels.json from a labeller's masks (eq. 4.1, DBSCAN)."""
+    from hydra.utils import instantiate
+
+    from navlab.campus.labeller import DEFAULT_CATEGORIES, load_categories
+    from navlab.campus.session import label_scans
+
+    d = cfg.data
+    n = label_scans(
+        d.session,
+        instantiate(d.labeller),
+        load_categories(d.categories or DEFAULT_CATEGORIES),
+        max_dt_s=d.max_dt_s,
+        occlusion_tolerance_m=d.occlusion_tolerance_m,
+        occlusion_block_px=d.occlusion_block_px,
+        dbscan=OmegaConf.to_container(d.dbscan, resolve=True),
+    )
+    return {"labels": f"{Path(d.session) / 'labels'} ({n} scans)"}
+
+
 # data=<option> -> builder returning {dataset name: path}.
 DATA_BUILDERS: dict[str, Callable[[DictConfig], dict[str, str]]] = {
     "atari_play": _atari_play,
@@ -575,6 +667,10 @@ DATA_BUILDERS: dict[str, Callable[[DictConfig], dict[str, str]]] = {
     "carla_fpv_bev": _carla_fpv_bev,
     "fpv_bev_shifted": _fpv_bev_shifted,
     "embedded_sequences": _embedded_sequences,
+    "campus_synthetic": _campus_synthetic,
+    "campus_ingest": _campus_ingest,
+    "campus_sectors": _campus_sectors,
+    "campus_labels": _campus_labels,
 }
 
 

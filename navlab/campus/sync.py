@@ -51,6 +51,7 @@ def motion_start(
     win_size: int = 21,
     max_level: int = 3,
     fb_max_px: float = 1.0,
+    percentile: float = 50.0,
 ) -> int:
     """Returns the stamp of the first frame in which the camera's image has moved.
 
@@ -59,8 +60,9 @@ def motion_start(
     tracks drift with sensor noise, and a passer-by sweeping across a still view drags or kills
     every track it covers, which reads as motion. Anchored, a covered corner merely fails for the
     frames it is hidden (Lucas-Kanade must agree both ways, within ``fb_max_px``) and counts again
-    once visible. The displacement of a frame is the median over the corners found in it, so
-    objects moving over less than half the view do not trigger a start. When fewer than
+    once visible. The displacement of a frame is a percentile (by default the median) over the
+    corners found in it, so objects moving over less of the view than that do not trigger a
+    start. When fewer than
     ``min_tracked`` corners are found, the current frame becomes the anchor with freshly detected
     corners, offset by the median displacement so far so that "moved since the first frame"
     keeps its meaning.
@@ -72,11 +74,17 @@ def motion_start(
         max_corners: most Shi-Tomasi corners to detect (cv2.goodFeaturesToTrack).
         quality: corner quality level relative to the best corner.
         min_distance: minimum distance between corners, pixels.
-        threshold_px: median displacement (pixels) above which the camera is moving.
+        threshold_px: displacement (pixels, at ``percentile``) above which the camera is moving.
         min_tracked: re-detect corners when fewer tracks than this survive.
         win_size: Lucas-Kanade window side, pixels.
         max_level: Lucas-Kanade pyramid levels above the full image.
         fb_max_px: largest forward-backward disagreement (pixels) for a track to survive.
+        percentile: the percentile of the corners' displacements compared with
+            ``threshold_px``; 50, the median, ignores anything moving over less than half the
+            corners (passers-by). A camera looking along the motion sees little flow on most of
+            its corners, so with the median its start lags a sideways camera's: on the synthetic
+            5-camera rig (160x120, 1 m/s from rest) the median at 1 px put the forward camera
+            0.2-0.5 s late.
 
     Returns:
         The stamp (ns) of the first frame whose displacement exceeds ``threshold_px``.
@@ -131,7 +139,7 @@ def motion_start(
             valid = (ok.ravel() == 1) & (ok_back.ravel() == 1) & (fb <= fb_max_px)
             cur[valid] = nxt[valid]
             disp = (nxt[valid] - ref[valid]).reshape(-1, 2) + base
-        if len(disp) and np.median(np.linalg.norm(disp, axis=1)) > threshold_px:
+        if len(disp) and np.percentile(np.linalg.norm(disp, axis=1), percentile) > threshold_px:
             return stamp
         if len(disp) < min_tracked:
             # Too little of the anchor frame is still visible: anchor on this frame instead.
