@@ -71,3 +71,12 @@ def write_game(root, episode_lengths, *, value_offset=0, frame_shape=(8, 8), sha
                 episode=np.full(n, ep),
             )
             i += n
+
+
+def yaw_pose(yaw: float, x: float, y: float, z: float = 0.0) -> np.ndarray:
+    """A 4x4 pose: a rotation of ``yaw`` radians about z, then the translation (x, y, z)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    T = np.eye(4)
+    T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    T[:3, 3] = [x, y, z]
+    return T

@@ -7,6 +7,7 @@ import json
 import cv2
 import numpy as np
 import pytest
+from conftest import yaw_pose as pose
 
 from navlab.campus.maps import (
     FREE,
@@ -21,14 +22,6 @@ from navlab.campus.maps import (
 from navlab.campus.sectors import make_sectors, sector_dir
 
 RES = 0.2
-
-
-def pose(yaw: float, x: float, y: float, z: float = 0.0) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    T = np.eye(4)
-    T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
-    T[:3, 3] = [x, y, z]
-    return T
 
 
 def ground(

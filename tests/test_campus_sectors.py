@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import yaw_pose as pose
 
 from navlab.campus.sectors import (
     GRAPH_FORMAT,
@@ -20,14 +21,6 @@ from navlab.campus.sectors import (
 )
 
 MS = 1_000_000
-
-
-def pose(yaw: float, x: float, y: float, z: float = 0.0) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    T = np.eye(4)
-    T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
-    T[:3, 3] = [x, y, z]
-    return T
 
 
 def session(n_frames: int, cameras: int = 5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
