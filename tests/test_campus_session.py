@@ -10,6 +10,7 @@ from navlab.campus import write_synthetic_session
 from navlab.campus.ingest import ingest
 from navlab.campus.labeller import load_categories
 from navlab.campus.maps import OCCUPIED, load_maps
+from navlab.campus.poses import camera_poses
 from navlab.campus.projection import labels_path, read_labels_json
 from navlab.campus.sectors import SEQUENCE_GRAPH, read_sequence_graph
 from navlab.campus.session import build_sectors, label_scans, scans
@@ -41,6 +42,15 @@ def test_recovered_camera_offsets_are_within_one_frame(session):
     assert json.loads((out / "sync.json").read_text()) == {str(k): v for k, v in offsets.items()}
     for cam, offset in truth.offsets_s.items():
         assert abs(offsets[cam] - offset) <= 1 / 15, cam
+    # every image's pose, interpolated from the odometry through the extrinsics at the estimated
+    # offset: within the distance the robot (1 m/s) covers in one frame
+    poses = np.load(out / "poses.npz")
+    for cam, stamps in truth.image_stamps_ns.items():
+        T = camera_poses(
+            stamps, offsets[cam], poses["t_ns"], poses["T"], truth.T_lidar_cam[cam], clamp=True
+        )
+        error = np.linalg.norm(T[:, :3, 3] - truth.image_T_world_cam[cam][:, :3, 3], axis=1)
+        assert error.max() < 1 / 15 + 0.01, cam
 
 
 class _TruthLabeller:
