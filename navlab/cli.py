@@ -656,6 +656,21 @@ def _campus_labels(cfg: DictConfig) -> dict[str, str]:
     return {"labels": f"{Path(d.session) / 'labels'} ({n} scans)"}
 
 
+def _campus_frames(cfg: DictConfig) -> dict[str, str]:
+    """``data=campus_frames``: a campus session's images as a play frame dataset."""
+    from navlab.campus.frames import write_campus_frames
+
+    d = cfg.data
+    out = write_campus_frames(
+        d.session,
+        Path(d.root) / d.name,
+        size=d.size,
+        shard_size=d.shard_size,
+        overwrite=d.overwrite,
+    )
+    return {d.name: str(out)}
+
+
 # data=<option> -> builder returning {dataset name: path}.
 DATA_BUILDERS: dict[str, Callable[[DictConfig], dict[str, str]]] = {
     "atari_play": _atari_play,
@@ -671,6 +686,7 @@ DATA_BUILDERS: dict[str, Callable[[DictConfig], dict[str, str]]] = {
     "campus_ingest": _campus_ingest,
     "campus_sectors": _campus_sectors,
     "campus_labels": _campus_labels,
+    "campus_frames": _campus_frames,
 }
 
 
