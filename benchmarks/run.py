@@ -292,6 +292,16 @@ def bev_modules(tmp: Path) -> dict:
     return measure()
 
 
+@benchmark
+def campus_ingest(tmp: Path) -> dict:
+    """Campus ingest MB/s of bag (read + decode + JPEG write) on raw and compressed 640x480
+    3-camera bags beside cv2.imdecode + cv2.imwrite alone, and peak memory for two bag lengths
+    (benchmarks/campus.py)."""
+    from benchmarks.campus import campus_ingest as measure
+
+    return measure(tmp)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("names", nargs="*", choices=[[], *BENCHMARKS], default=[])

@@ -671,6 +671,25 @@ def _campus_frames(cfg: DictConfig) -> dict[str, str]:
     return {d.name: str(out)}
 
 
+def _campus_align(cfg: DictConfig) -> dict[str, str]:
+    """``data=campus_align``: COLMAP cameras aligned to the session's LiDAR poses (Kabsch)."""
+    from navlab.campus.align import align_session
+
+    d = cfg.data
+    result = align_session(d.session, d.colmap, scale=d.scale, max_dt_s=d.max_dt_s)
+    log.info(
+        "%d pairs, rms %.4g m, rotation rms %.3g deg, scale %.6g; %d COLMAP names not in the "
+        "session, %d images without a LiDAR pose",
+        result.pairs,
+        result.rms,
+        result.rotation_rms_deg,
+        result.fit.s,
+        result.unmatched,
+        result.no_pose,
+    )
+    return {"campus_alignment": str(result.path)}
+
+
 # data=<option> -> builder returning {dataset name: path}.
 DATA_BUILDERS: dict[str, Callable[[DictConfig], dict[str, str]]] = {
     "atari_play": _atari_play,
@@ -687,6 +706,7 @@ DATA_BUILDERS: dict[str, Callable[[DictConfig], dict[str, str]]] = {
     "campus_sectors": _campus_sectors,
     "campus_labels": _campus_labels,
     "campus_frames": _campus_frames,
+    "campus_align": _campus_align,
 }
 
 
