@@ -11,7 +11,8 @@ images ``cv2.imwrite`` (JPEG encode + write) of each BGR array, for compressed o
 on compressed bags it has no decode/encode to do and may beat the reference. The issue asks
 ingest to stay within 2x of the reference. Each bag also costs ingest a fixed start-up (rosbags
 compiling the message types' deserialisers, ~0.1 s here), which the two raw lengths separate
-from the per-message cost.
+from the per-message cost. Ingest encodes on :data:`WORKERS` threads while it reads the bag
+(its default); the single-threaded ingest is timed too. OpenCV's own JPEG encode is one thread.
 
 Peak memory is the resident set high-water mark (``VmHWM``) of a fresh process that ingests
 one bag, for the raw bag of :data:`SECONDS` and of twice as many seconds, beside that of a process
@@ -40,6 +41,7 @@ STILL_S = 1.0
 REPEATS = 3
 JPEG_QUALITY = 95  # ingest's default
 TARGET_RATIO = 2.0
+WORKERS = 2  # ingest's default encoder threads
 
 # A fresh interpreter's VmHWM is this ingest's peak alone (ru_maxrss is not: Linux keeps the
 # forking parent's high-water mark across exec).
@@ -95,7 +97,7 @@ def _reference_s(images: list[Any], out: Path) -> float:
     return best
 
 
-def _ingest_s(truth: SyntheticTruth, out: Path) -> float:
+def _ingest_s(truth: SyntheticTruth, out: Path, workers: int) -> float:
     """Seconds of the fastest of :data:`REPEATS` ingests of the bag into a fresh session."""
     best = float("inf")
     for i in range(REPEATS):
@@ -104,6 +106,7 @@ def _ingest_s(truth: SyntheticTruth, out: Path) -> float:
             [truth.bags["ros1"]],
             out / f"session{i}",
             extrinsics=truth.T_lidar_cam,
+            workers=workers,
             progress=False,
             **truth.topics,
         )
@@ -123,13 +126,15 @@ def _peak_rss_mb(truth: SyntheticTruth | None, out: Path) -> float:
 def markdown_table(rows: dict[str, dict[str, Any]]) -> str:
     """Throughput rows as a Markdown table."""
     lines = [
-        "| bag | MB | images | ingest MB/s | OpenCV alone MB/s | ingest / OpenCV time |",
-        "|---|---|---|---|---|---|",
+        "| bag | MB | images | ingest MB/s | OpenCV alone MB/s | ingest / OpenCV time "
+        "| one encoder thread / OpenCV time |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, r in rows.items():
         lines.append(
             f"| {name} | {r['bag_mb']:.1f} | {r['images']} | {r['ingest_mb_per_s']:.1f} "
-            f"| {r['opencv_mb_per_s']:.1f} | {r['time_ratio']:.2f} |"
+            f"| {r['opencv_mb_per_s']:.1f} | {r['time_ratio']:.2f} "
+            f"| {r['one_worker_time_ratio']:.2f} |"
         )
     return "\n".join(lines)
 
@@ -147,17 +152,20 @@ def campus_ingest(tmp: Path) -> dict[str, Any]:
         truth = _bag(tmp, name, seconds, image_format)
         bag_mb = Path(truth.bags["ros1"]).stat().st_size / 1e6
         images = _images(truth)
-        ingest_s = _ingest_s(truth, tmp / f"{name}_sessions")
+        ingest_s = _ingest_s(truth, tmp / f"{name}_sessions", WORKERS)
+        serial_s = _ingest_s(truth, tmp / f"{name}_serial", 1)
         reference_s = _reference_s(images, tmp / f"{name}_opencv")
         throughput[name] = {
             "seconds": seconds,
             "bag_mb": bag_mb,
             "images": len(images),
             "ingest_s": ingest_s,
+            "ingest_one_worker_s": serial_s,
             "opencv_s": reference_s,
             "ingest_mb_per_s": bag_mb / ingest_s,
             "opencv_mb_per_s": bag_mb / reference_s,
             "time_ratio": ingest_s / reference_s,
+            "one_worker_time_ratio": serial_s / reference_s,
         }
         del images
         if image_format == "raw":
@@ -181,6 +189,7 @@ def campus_ingest(tmp: Path) -> dict[str, Any]:
         "image_size": [WIDTH, HEIGHT],
         "repeats": REPEATS,
         "jpeg_quality": JPEG_QUALITY,
+        "workers": WORKERS,
         "cpus": os.cpu_count(),
         "opencv_threads": cv2.getNumThreads(),
         "throughput": throughput,

@@ -3,6 +3,7 @@
 defaults:
   - _self_
   - data: atari_play
+  - labeller: colour_height   # data=campus_labels: conf/labeller/
   - hydra: default
 
 task_name: data

@@ -614,6 +614,7 @@ def _campus_ingest(cfg: DictConfig) -> dict[str, str]:
         camera_info={int(k): v for k, v in (topics.get("camera_info") or {}).items()},
         extrinsics={int(k): v for k, v in extrinsics.items()},
         jpeg_quality=d.jpeg_quality,
+        workers=d.workers,
         overwrite=d.overwrite,
     )
     offsets = estimate_offsets(out, **OmegaConf.to_container(d.sync, resolve=True))
@@ -646,7 +647,7 @@ def _campus_labels(cfg: DictConfig) -> dict[str, str]:
     d = cfg.data
     n = label_scans(
         d.session,
-        instantiate(d.labeller),
+        instantiate(cfg.labeller),
         load_categories(d.categories or DEFAULT_CATEGORIES),
         max_dt_s=d.max_dt_s,
         occlusion_tolerance_m=d.occlusion_tolerance_m,

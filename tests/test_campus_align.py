@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -89,6 +90,49 @@ def test_reads_the_inverse_of_the_world_to_camera_pose(tmp_path):
     np.testing.assert_allclose(poses["a.jpg"], expected, atol=1e-12)
     np.testing.assert_allclose(poses["dir/b c.jpg"], np.eye(4))
     np.testing.assert_allclose(poses["c.jpg"][:3, 3], [0, 0, 2])
+
+
+def _images_bin(path, images):
+    """COLMAP's binary images.bin of (name, q_wxyz, t_cw, points2d) tuples."""
+    out = struct.pack("<Q", len(images))
+    for k, (name, q, t, points) in enumerate(images, start=1):
+        out += struct.pack("<i7di", k, *q, *t, 1) + name.encode() + b"\x00"
+        out += struct.pack("<Q", len(points))
+        out += b"".join(struct.pack("<ddq", x, y, pid) for x, y, pid in points)
+    path.write_bytes(out)
+    return path
+
+
+def test_binary_model_reads_as_the_text_model(tmp_path):
+    c = np.sqrt(0.5)
+    images = [
+        ("a.jpg", (c, 0, 0, c), (1, 0, 0), [(1.5, 2.0, -1), (3.0, 4.0, 7)]),
+        ("dir/b c.jpg", (1, 0, 0, 0), (0, 0, 0), []),
+        ("c.jpg", (1, 0, 0, 0), (0, 0, -2), [(0.5, 0.5, 2)]),
+    ]
+    text = tmp_path / "images.txt"
+    text.write_text(
+        HEADER
+        + "".join(
+            f"{k} {' '.join(map(str, q))} {' '.join(map(str, t))} 1 {n}\n\n"
+            for k, (n, q, t, _) in enumerate(images, start=1)
+        )
+    )
+    binary = _images_bin(tmp_path / "images.bin", images)
+    want, got = read_colmap_images(text), read_colmap_images(binary)
+    assert list(got) == list(want)
+    for name in want:
+        np.testing.assert_allclose(got[name], want[name], atol=1e-12)
+    data = binary.read_bytes()
+    (tmp_path / "cut.bin").write_bytes(data[:-10])
+    with pytest.raises(ValueError, match=r"cut\.bin: truncated at byte \d+ \(1 2D points\)"):
+        read_colmap_images(tmp_path / "cut.bin")
+    (tmp_path / "long.bin").write_bytes(data + b"xx")
+    with pytest.raises(ValueError, match=r"long\.bin: 2 bytes after the last of 3 images"):
+        read_colmap_images(tmp_path / "long.bin")
+    twice = _images_bin(tmp_path / "twice.bin", [images[0], images[0]])
+    with pytest.raises(ValueError, match=r"twice\.bin: image 1 .*'a\.jpg' appears twice"):
+        read_colmap_images(twice)
 
 
 @pytest.mark.parametrize(

@@ -237,7 +237,7 @@ def test_raw_image_encodings_and_row_padding():
         3,
         3,
     )
-    with pytest.raises(ValueError, match="cannot decode CompressedImage of format 'jpeg'"):
+    with pytest.raises(ValueError, match="cannot decode the CompressedImage"):
         image_to_jpeg(SimpleNamespace(format="jpeg", data=np.zeros(10, np.uint8)))
 
 
@@ -274,23 +274,28 @@ def test_missing_topic_lists_the_topics_the_bag_has(bags, tmp_path):
         )
 
 
-def tiny_bag(path: Path, encoding: str) -> Path:
-    """A ROS1 bag with one camera image of ``encoding``, one empty scan and one pose."""
+def tiny_bag(path: Path, encoding: str | None = None, jpeg: bytes | None = None) -> Path:
+    """A ROS1 bag with one camera image (raw of ``encoding``, or a CompressedImage holding
+    ``jpeg``), one empty scan and one pose."""
     msgs = _Messages(ros1=True)
+    image_type = "sensor_msgs/msg/Image" if jpeg is None else "sensor_msgs/msg/CompressedImage"
     types = {
-        "/cam1/image": "sensor_msgs/msg/Image",
+        "/cam1/image": image_type,
         "/scan": "sensor_msgs/msg/PointCloud2",
         "/odom": "nav_msgs/msg/Odometry",
     }
     writer = Writer1(path)
     writer.open()
     conns = {t: writer.add_connection(t, m, typestore=msgs.ts) for t, m in types.items()}
+    image = (
+        msgs.image("/cam1/image", 30, "cam", np.zeros((2, 2, 2), np.uint8), encoding)
+        if jpeg is None
+        else msgs.compressed("/cam1/image", 30, "cam", jpeg)
+    )
     built = {
         "/odom": msgs.odometry("/odom", 10, np.zeros(4), np.zeros(2)),
         "/scan": msgs.cloud("/scan", 20, np.zeros((0, 4), np.float32)),
-        "/cam1/image": msgs.image(
-            "/cam1/image", 30, "cam", np.zeros((2, 2, 2), np.uint8), encoding
-        ),
+        "/cam1/image": image,
     }
     for t, (topic, msg) in enumerate(built.items()):
         writer.write(conns[topic], t + 1, msgs.serialize(msg, types[topic]))
@@ -298,16 +303,37 @@ def tiny_bag(path: Path, encoding: str) -> Path:
     return path
 
 
-def test_unknown_encoding_names_bag_and_topic_and_leaves_the_session_incomplete(tmp_path):
-    bag = tiny_bag(tmp_path / "yuv.bag", "yuv422")
-    out = tmp_path / "s"
+def _ingest_tiny(bag: Path, out: Path) -> str:
+    """The IngestError of ingesting a :func:`tiny_bag`; the session must stay incomplete."""
     with pytest.raises(IngestError) as err:
         ingest(
             [bag], out, cameras={1: "/cam1/image"}, lidar="/scan", odometry="/odom", progress=False
         )
-    text = str(err.value)
-    assert "yuv.bag" in text and "'/cam1/image'" in text and "yuv422" in text
     assert json.loads((out / "manifest.json").read_text())["complete"] is False
+    return str(err.value)
+
+
+def test_unknown_encoding_names_bag_and_topic_and_leaves_the_session_incomplete(tmp_path):
+    text = _ingest_tiny(tiny_bag(tmp_path / "yuv.bag", "yuv422"), tmp_path / "s")
+    assert "yuv.bag" in text and "'/cam1/image'" in text and "yuv422" in text
+
+
+def test_an_undecodable_compressed_image_names_bag_and_topic(tmp_path):
+    # The decode runs on an encoder thread; its error still names the message's bag and topic.
+    text = _ingest_tiny(tiny_bag(tmp_path / "bad.bag", jpeg=b"not an image"), tmp_path / "s")
+    assert "bad.bag" in text and "'/cam1/image'" in text and "cannot decode" in text
+
+
+def test_the_session_does_not_depend_on_the_encoder_threads(bags, sessions, tmp_path):
+    one = ingest(
+        [bags.bags["ros1"]],
+        tmp_path / "one",
+        **bags.topics,
+        extrinsics=bags.T_lidar_cam,
+        workers=1,
+        progress=False,
+    )
+    assert digests(one) == digests(sessions["ros1"])
 
 
 @pytest.mark.parametrize("fmt", ["ros1", "ros2", "mcap"])

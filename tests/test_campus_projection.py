@@ -6,8 +6,16 @@ import json
 
 import numpy as np
 import pytest
+from hydra.utils import instantiate
 
-from navlab.campus.labeller import CATEGORIES, ColourHeightLabeller, Labeller, load_categories
+from navlab.campus.labeller import (
+    CATEGORIES,
+    ColourHeightLabeller,
+    Labeller,
+    MaskFileLabeller,
+    load_categories,
+    write_mask,
+)
 from navlab.campus.projection import (
     LABELS_FORMAT,
     assign_labels,
@@ -273,6 +281,43 @@ def test_colour_height_labeller_rules():
     assert names == [top, top, bottom, bottom]
     with pytest.raises(ValueError, match="camera 3"):
         labeller.label(np.zeros((4, 6), np.uint8), camera_id=3, stamp_ns=5)
+
+
+def test_mask_file_labeller_reads_the_masks_a_segmenter_wrote(tmp_path):
+    vocabulary = [f"label{i}" for i in range(300)]  # past uint8: 16-bit PNGs
+    (tmp_path / "vocabulary.json").write_text(json.dumps(vocabulary))
+    mask = np.random.default_rng(0).integers(-1, 300, (5, 7)).astype(np.int32)
+    write_mask(tmp_path, 2, 123, mask)
+    labeller = MaskFileLabeller(tmp_path)
+    assert isinstance(labeller, Labeller) and list(labeller.vocabulary) == vocabulary
+    image = np.zeros((5, 7, 3), np.uint8)
+    got = labeller.label(image, camera_id=2, stamp_ns=123)
+    assert got.dtype == np.int32
+    np.testing.assert_array_equal(got, mask)
+    with pytest.raises(ValueError, match=r"cam2-124\.png: no readable mask"):
+        labeller.label(image, camera_id=2, stamp_ns=124)
+    with pytest.raises(ValueError, match=r"cam2-123\.png: expected a single-channel mask"):
+        labeller.label(np.zeros((4, 7, 3), np.uint8), camera_id=2, stamp_ns=123)
+    small = MaskFileLabeller(tmp_path, vocabulary=["a", "b"])
+    with pytest.raises(ValueError, match=r"cam2-123\.png: value \d+ is past the vocabulary of 2"):
+        small.label(image, camera_id=2, stamp_ns=123)
+    with pytest.raises(ValueError, match=r"vocabulary\.json: cannot read"):
+        MaskFileLabeller(tmp_path / "elsewhere")
+    (tmp_path / "vocabulary.json").write_text('{"sky": 1}')
+    with pytest.raises(ValueError, match=r"vocabulary\.json: expected a JSON list"):
+        MaskFileLabeller(tmp_path)
+
+
+@pytest.mark.parametrize("option", ["colour_height", "mask_files"])
+def test_labeller_group_composes_and_instantiates(compose_cfg, tmp_path, option):
+    cfg = compose_cfg("data", ["data=campus_labels", f"labeller={option}"])
+    if option == "mask_files":
+        assert cfg.labeller.root == f"{cfg.data.session}/masks"
+        (tmp_path / "masks").mkdir()
+        (tmp_path / "masks" / "vocabulary.json").write_text('["road"]')
+        cfg.labeller.root = str(tmp_path / "masks")
+    labeller = instantiate(cfg.labeller)
+    assert isinstance(labeller, Labeller) and len(labeller.vocabulary) >= 1
 
 
 def test_synthetic_campus_scan_labels_from_its_rendered_masks():

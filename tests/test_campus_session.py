@@ -8,7 +8,7 @@ import pytest
 
 from navlab.campus import write_synthetic_session
 from navlab.campus.ingest import ingest
-from navlab.campus.labeller import load_categories
+from navlab.campus.labeller import MaskFileLabeller, load_categories, write_mask
 from navlab.campus.maps import OCCUPIED, load_maps
 from navlab.campus.poses import camera_poses
 from navlab.campus.projection import labels_path, read_labels_json
@@ -53,15 +53,14 @@ def test_recovered_camera_offsets_are_within_one_frame(session):
         assert error.max() < 1 / 15 + 0.01, cam
 
 
-class _TruthLabeller:
-    """The synthetic scene's exact masks, as a perfect segmenter would give them."""
-
-    def __init__(self, truth):
-        self.truth, self.vocabulary = truth, truth.labels
-
-    def label(self, image, *, camera_id, stamp_ns):
-        index = int(np.flatnonzero(self.truth.image_stamps_ns[camera_id] == stamp_ns)[0])
-        return self.truth.render_image(camera_id, index)[1]
+def write_truth_masks(truth, root):
+    """The synthetic scene's exact masks, as a perfect segmenter would write them for
+    :class:`MaskFileLabeller`."""
+    (root / "vocabulary.json").parent.mkdir(parents=True)
+    (root / "vocabulary.json").write_text(json.dumps(list(truth.labels)))
+    for cam, stamps in truth.image_stamps_ns.items():
+        for index, stamp in enumerate(stamps):
+            write_mask(root, cam, int(stamp), truth.render_image(cam, index)[1])
 
 
 def test_sectors_maps_graph_and_labels(session):
@@ -86,7 +85,9 @@ def test_sectors_maps_graph_and_labels(session):
     ).any(1)
     assert len(xy) > 0 and inside.mean() > 0.9
     # labels from the exact masks: >= 95% of the labelled points are right
-    n = label_scans(out, _TruthLabeller(truth), load_categories(), dbscan={"eps_m": 1.5})
+    write_truth_masks(truth, out / "masks")
+    labeller = MaskFileLabeller(out / "masks")
+    n = label_scans(out, labeller, load_categories(), dbscan={"eps_m": 1.5})
     stamps, _ = scans(out)
     assert n == len(stamps) == len(truth.scan_t_ns)
     right = total = 0

@@ -17,6 +17,7 @@ topics:
 # the extrinsics.json data=campus_synthetic writes) or the mapping itself.
 extrinsics: ${paths.data_dir}/campus/synthetic_bags/extrinsics.json
 jpeg_quality: 95
+workers: 2               # threads encoding images while the bags are read (output unchanged)
 overwrite: false
 # motion_start: a camera starts when this percentile of its corners' displacements from the first
 # frame exceeds threshold_px. The median (50) ignores passers-by but lags 0.2-0.5 s in a camera

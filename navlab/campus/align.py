@@ -2,7 +2,8 @@
 
 COLMAP's text model ``images.txt`` holds two lines per registered image: ``IMAGE_ID QW QX QY QZ
 TX TY TZ CAMERA_ID NAME``, the world-to-camera rotation (unit quaternion, w first) and
-translation, then the image's 2D points (possibly an empty line); ``#`` lines are comments. Run
+translation, then the image's 2D points (possibly an empty line); ``#`` lines are comments. The
+binary model ``images.bin`` (COLMAP's default output) holds the same fields. Run
 on a session's ``images/`` folder, its image names are the session's ``cam<id>-<stamp>.jpg``, so
 each COLMAP camera is paired by name with the LiDAR-derived pose of the same image:
 ``T_world_lidar(stamp + offset) @ T_lidar_cam`` (:func:`navlab.campus.poses.camera_poses`).
@@ -13,6 +14,8 @@ to scale) taking the COLMAP frame into the LiDAR world, and its RMS error in met
 from __future__ import annotations
 
 import json
+import struct
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,17 +34,8 @@ UNIT_QUATERNION_ATOL = 1e-3  # COLMAP writes normalised quaternions to ~1e-6
 UNMATCHED_EXAMPLES = 5
 
 
-def _pose(line: str, where: str) -> tuple[str, np.ndarray]:
-    fields = line.split(maxsplit=9)
-    if len(fields) != 10:
-        raise ValueError(f"{where}: expected '{IMAGE_FIELDS}', got {len(fields)} fields")
-    try:
-        q_wxyz = np.array(fields[1:5], dtype=np.float64)
-        t_cw = np.array(fields[5:8], dtype=np.float64)
-    except ValueError:
-        raise ValueError(
-            f"{where}: QW QX QY QZ TX TY TZ must be numbers, got {fields[1:8]}"
-        ) from None
+def _camera_pose(q_wxyz: np.ndarray, t_cw: np.ndarray, where: str) -> np.ndarray:
+    """T_world_cam from COLMAP's world-to-camera quaternion (w first) and translation."""
     if not (np.all(np.isfinite(q_wxyz)) and np.all(np.isfinite(t_cw))):
         raise ValueError(f"{where}: quaternion or translation is not finite")
     if abs(np.linalg.norm(q_wxyz) - 1.0) > UNIT_QUATERNION_ATOL:
@@ -50,25 +44,12 @@ def _pose(line: str, where: str) -> tuple[str, np.ndarray]:
     T = np.eye(4)
     # Invert world-to-camera: R_wc = R_cw^T, camera centre = -R_cw^T t_cw.
     T[:3, :3], T[:3, 3] = R_cw.T, -R_cw.T @ t_cw
-    return fields[9].strip(), T
+    return T
 
 
-def read_colmap_images(path: str | Path) -> dict[str, np.ndarray]:
-    """Reads a COLMAP text model's ``images.txt`` as image name -> camera pose.
-
-    Args:
-        path: the ``images.txt`` file.
-
-    Returns:
-        NAME (as written, possibly with folders) -> (4, 4) float64 T_world_cam (camera to the
-        COLMAP world), the inverse of the file's world-to-camera pose.
-
-    Raises:
-        ValueError: naming the file and line of a malformed image line or a repeated name.
-    """
-    path = Path(path)
+def _text_images(path: Path) -> Iterator[tuple[str, np.ndarray, np.ndarray, str]]:
+    """(NAME, q_wxyz, t_cw, where) of each image of a text ``images.txt``."""
     lines = path.read_text().splitlines()
-    poses: dict[str, np.ndarray] = {}
     i = 0
     while i < len(lines):
         line = lines[i].strip()
@@ -76,11 +57,80 @@ def read_colmap_images(path: str | Path) -> dict[str, np.ndarray]:
         if not line or line.startswith("#"):
             continue
         where = f"{path}:{i}"
-        name, T = _pose(line, where)
+        fields = line.split(maxsplit=9)
+        if len(fields) != 10:
+            raise ValueError(f"{where}: expected '{IMAGE_FIELDS}', got {len(fields)} fields")
+        try:
+            q_wxyz = np.array(fields[1:5], dtype=np.float64)
+            t_cw = np.array(fields[5:8], dtype=np.float64)
+        except ValueError:
+            raise ValueError(
+                f"{where}: QW QX QY QZ TX TY TZ must be numbers, got {fields[1:8]}"
+            ) from None
+        yield fields[9].strip(), q_wxyz, t_cw, where
+        i += 1  # the POINTS2D line, which may be empty, belongs to this image
+
+
+def _binary_images(path: Path) -> Iterator[tuple[str, np.ndarray, np.ndarray, str]]:
+    """(NAME, q_wxyz, t_cw, where) of each image of a binary ``images.bin`` (little-endian:
+    uint64 count; per image int32 IMAGE_ID, 7 doubles QW..TZ, int32 CAMERA_ID, the NUL-terminated
+    NAME, uint64 point count and 24 bytes per 2D point)."""
+    data = path.read_bytes()
+    end = len(data)
+
+    def need(at: int, size: int, what: str) -> None:
+        if at + size > end:
+            raise ValueError(f"{path}: truncated at byte {at} ({what})")
+
+    need(0, 8, "image count")
+    (count,) = struct.unpack_from("<Q", data, 0)
+    at = 8
+    for k in range(count):
+        where = f"{path}: image {k} (byte {at})"
+        need(at, 64, "image header")
+        _, qw, qx, qy, qz, tx, ty, tz, _ = struct.unpack_from("<i7di", data, at)
+        at += 64
+        nul = data.find(b"\x00", at)
+        if nul < 0:
+            raise ValueError(f"{where}: truncated image name")
+        try:
+            name = data[at:nul].decode()
+        except UnicodeDecodeError:
+            raise ValueError(f"{where}: image name is not UTF-8") from None
+        at = nul + 1
+        need(at, 8, "2D point count")
+        (points,) = struct.unpack_from("<Q", data, at)
+        at += 8
+        need(at, 24 * points, f"{points} 2D points")
+        at += 24 * points
+        yield name, np.array([qw, qx, qy, qz]), np.array([tx, ty, tz]), where
+    if at != end:
+        raise ValueError(f"{path}: {end - at} bytes after the last of {count} images")
+
+
+def read_colmap_images(path: str | Path) -> dict[str, np.ndarray]:
+    """Reads a COLMAP model's images (``images.txt``, or ``images.bin`` by its suffix) as image
+    name -> camera pose.
+
+    Args:
+        path: the ``images.txt`` or ``images.bin`` file.
+
+    Returns:
+        NAME (as written, possibly with folders) -> (4, 4) float64 T_world_cam (camera to the
+        COLMAP world), the inverse of the file's world-to-camera pose.
+
+    Raises:
+        ValueError: naming the file and line (text) or image (binary) of a malformed image, a
+            truncated binary file, or a repeated name.
+    """
+    path = Path(path)
+    images = _binary_images(path) if path.suffix == ".bin" else _text_images(path)
+    poses: dict[str, np.ndarray] = {}
+    for name, q_wxyz, t_cw, where in images:
+        T = _camera_pose(q_wxyz, t_cw, where)
         if name in poses:
             raise ValueError(f"{where}: image {name!r} appears twice")
         poses[name] = T
-        i += 1  # the POINTS2D line, which may be empty, belongs to this image
     return poses
 
 
@@ -124,7 +174,7 @@ def _read_json(path: Path) -> Any:
 
 def align_session(
     session: str | Path,
-    colmap_images_txt: str | Path,
+    colmap_images: str | Path,
     *,
     scale: bool = True,
     max_dt_s: float = 0.05,
@@ -138,7 +188,7 @@ def align_session(
 
     Args:
         session: an ingested session with ``sync.json``.
-        colmap_images_txt: COLMAP's ``images.txt`` for the session's images.
+        colmap_images: COLMAP's ``images.txt`` or ``images.bin`` for the session's images.
         scale: estimate a uniform scale (monocular structure from motion is up to scale).
         max_dt_s: largest gap (seconds) from an image's stamp to the nearest LiDAR pose.
 
@@ -150,7 +200,7 @@ def align_session(
             ``extrinsics.json`` or ``sync.json``, or fewer than 3 pairs.
     """
     session = Path(session)
-    colmap = read_colmap_images(colmap_images_txt)
+    colmap = read_colmap_images(colmap_images)
     files = {
         path.name: (cam, stamp) for cam, v in session_images(session).items() for stamp, path in v
     }
@@ -197,7 +247,7 @@ def align_session(
         dst += list(lidar)
     if len(src) < 3:
         raise ValueError(
-            f"{colmap_images_txt}: only {len(src)} images pair with a LiDAR pose within "
+            f"{colmap_images}: only {len(src)} images pair with a LiDAR pose within "
             f"max_dt_s={max_dt_s} s ({len(colmap)} images, {len(unmatched)} not in "
             f"{session / 'images'}, {no_pose} without a pose); need at least 3"
         )

@@ -29,7 +29,9 @@ import json
 import os
 import shutil
 import zipfile
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -72,35 +74,85 @@ def stamp_ns(msg: Any) -> int:
     return int(msg.header.stamp.sec) * 10**9 + int(msg.header.stamp.nanosec)
 
 
-def image_to_jpeg(msg: Any, quality: int = 95) -> bytes:
-    """JPEG bytes of a sensor_msgs Image or CompressedImage.
+def image_payload(msg: Any) -> bytes | np.ndarray:
+    """What a sensor_msgs Image or CompressedImage becomes before the JPEG encode.
 
-    A CompressedImage that already holds a JPEG is kept byte for byte; any other is decoded
-    and re-encoded. Raw images of rgb8, bgr8, mono8, rgba8 and bgra8 are encoded (alpha
-    dropped), honouring the row ``step``.
+    A CompressedImage's bytes (copied out of the message); a raw Image of rgb8, bgr8, mono8,
+    rgba8 or bgra8 as a BGR (or grey) array owning its memory, honouring the row ``step``.
 
-    Args:
-        msg: the deserialised message.
-        quality: JPEG quality for encoded images.
-
-    Returns:
-        The JPEG file's bytes.
+    Raises:
+        ValueError: an unknown raw encoding or too few bytes.
     """
     if hasattr(msg, "format"):  # CompressedImage
-        data = msg.data.tobytes() if isinstance(msg.data, np.ndarray) else bytes(msg.data)
-        if data[:3] == _JPEG_MAGIC:
-            return data
-        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        return msg.data.tobytes() if isinstance(msg.data, np.ndarray) else bytes(msg.data)
+    image = raw_image(msg)
+    return image if image.base is None else image.copy()  # a view into the message's buffer
+
+
+def encode_jpeg(payload: bytes | np.ndarray, quality: int = 95) -> bytes:
+    """JPEG bytes of an :func:`image_payload`.
+
+    Compressed bytes that already hold a JPEG are kept byte for byte; other compressed bytes
+    (PNG, ...) are decoded (alpha dropped) and re-encoded, as are raw arrays.
+
+    Raises:
+        ValueError: the compressed bytes cannot be decoded.
+    """
+    if isinstance(payload, bytes):
+        if payload[:3] == _JPEG_MAGIC:
+            return payload
+        image = cv2.imdecode(np.frombuffer(payload, np.uint8), cv2.IMREAD_UNCHANGED)
         if image is None:
-            raise ValueError(f"cannot decode CompressedImage of format {msg.format!r}")
+            raise ValueError("cannot decode the CompressedImage (neither JPEG nor an image)")
         if image.ndim == 3 and image.shape[2] == 4:
             image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
     else:
-        image = raw_image(msg)
+        image = payload
     ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     if not ok:
         raise ValueError("cv2.imencode failed")
     return buf.tobytes()
+
+
+def image_to_jpeg(msg: Any, quality: int = 95) -> bytes:
+    """JPEG bytes of a sensor_msgs Image or CompressedImage (:func:`image_payload`, then
+    :func:`encode_jpeg`)."""
+    return encode_jpeg(image_payload(msg), quality)
+
+
+class _ImageWriter:
+    """Encodes and writes images on worker threads (cv2 releases the GIL), so the encode overlaps
+    the bag read; at most ``2 * workers`` images wait, which bounds memory. A worker's error is
+    raised by :meth:`submit` or :meth:`close` as an :class:`IngestError` naming its bag and topic.
+    """
+
+    def __init__(self, workers: int, quality: int) -> None:
+        self.quality, self.limit = quality, 2 * workers
+        self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="ingest-jpeg")
+        self.pending: deque[tuple[Future, str]] = deque()
+
+    def _write(self, payload: bytes | np.ndarray, path: Path) -> None:
+        path.write_bytes(encode_jpeg(payload, self.quality))
+
+    def _wait_oldest(self) -> None:
+        future, where = self.pending.popleft()
+        err = future.exception()
+        if err is not None:
+            raise IngestError(f"{where}: {type(err).__name__}: {err}") from err
+
+    def submit(self, payload: bytes | np.ndarray, path: Path, where: str) -> None:
+        """Queues one image; ``where`` (bag and topic) names it in errors."""
+        while len(self.pending) >= self.limit:
+            self._wait_oldest()
+        self.pending.append((self.pool.submit(self._write, payload, path), where))
+
+    def close(self) -> None:
+        """Waits for every queued image; raises the first error."""
+        try:
+            while self.pending:
+                self._wait_oldest()
+        finally:
+            self.pool.shutdown(wait=True, cancel_futures=True)
 
 
 def raw_image(msg: Any) -> np.ndarray:
@@ -314,6 +366,7 @@ def ingest(
     camera_info: Mapping[int, str] | None = None,
     extrinsics: Mapping[int, Any] | None = None,
     jpeg_quality: int = 95,
+    workers: int = 2,
     progress: bool = True,
     overwrite: bool = False,
 ) -> Path:
@@ -334,6 +387,8 @@ def ingest(
         camera_info: camera id -> CameraInfo topic (the first message of each is kept).
         extrinsics: camera id -> T_lidar_cam (4x4), copied to ``extrinsics.json``.
         jpeg_quality: quality of the JPEGs encoded from raw images.
+        workers: threads encoding and writing images while the bags are read (the output does
+            not depend on it).
         progress: show a progress bar over the messages.
         overwrite: replace a complete session made from other bags or settings.
 
@@ -355,6 +410,8 @@ def ingest(
         )
     if not 1 <= jpeg_quality <= 100:
         raise IngestError(f"jpeg_quality: expected 1..100, got {jpeg_quality}")
+    if workers < 1:
+        raise IngestError(f"workers: expected >= 1, got {workers}")
     ext_json = _check_extrinsics(extrinsics or {}, cams)
     wanted = {t: (f"cameras[{k}]", IMAGE_TYPES) for k, t in cams.items()}
     wanted |= {t: (f"camera_info[{k}]", (INFO_TYPE,)) for k, t in infos.items()}
@@ -396,10 +453,13 @@ def ingest(
     info_json: dict[str, dict[str, Any]] = {}
     images_dir, scans_dir = out / "images", out / "scans"
 
+    writer = _ImageWriter(workers, jpeg_quality)
+    reading: list[Path] = []  # the bag being read, for the writer's errors
+
     def on_image(cam: int) -> Callable[[Any], None]:
         def handle(msg: Any) -> None:
-            data = image_to_jpeg(msg, jpeg_quality)
-            (images_dir / f"cam{cam}-{stamp_ns(msg)}.jpg").write_bytes(data)
+            path = images_dir / f"cam{cam}-{stamp_ns(msg)}.jpg"
+            writer.submit(image_payload(msg), path, f"{reading[-1]}: topic {cams[cam]!r}")
             counts["images"][cam] += 1
 
         return handle
@@ -427,9 +487,13 @@ def ingest(
     handlers[lidar] = on_scan
     handlers[odometry] = on_pose
     total = sum(n for topics in found.values() for t, (_, n) in topics.items() if t in handlers)
-    with tqdm(total=total, unit="msg", desc="ingest", disable=not progress) as bar:
-        for bag in paths:
-            _stream(bag, handlers, bar)
+    try:
+        with tqdm(total=total, unit="msg", desc="ingest", disable=not progress) as bar:
+            for bag in paths:
+                reading.append(bag)
+                _stream(bag, handlers, bar)
+    finally:
+        writer.close()
 
     missing = sorted(k for k in infos if str(k) not in info_json)
     if missing:
@@ -467,6 +531,8 @@ def _stream(bag: Path, handlers: Mapping[str, Callable[[Any], None]], bar: tqdm)
         for conn, _, raw in reader.messages(connections=conns):
             try:
                 handlers[conn.topic](reader.deserialize(raw, conn.msgtype))
+            except IngestError:
+                raise
             except Exception as err:
                 raise IngestError(
                     f"{bag}: topic {conn.topic!r}: {type(err).__name__}: {err}"

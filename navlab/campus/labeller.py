@@ -4,12 +4,12 @@ A labeller turns an RGB image into an (H, W) int32 mask that indexes its ``vocab
 unlabelled); :mod:`navlab.campus.projection` carries the masks onto the LiDAR points. The thesis
 (4.3.1-4.3.3) asks GPT-4 for each image's candidate labels and segments them with Grounded-SAM;
 navlab ships :class:`ColourHeightLabeller`, a placeholder of fixed colour rules, so that the
-pipeline runs offline. A user who has a model plugs it in by ``_target_``: any class with a
-``vocabulary`` and a ``label`` method as in :class:`Labeller`, e.g.::
-
-    labeller:
-      _target_: mypackage.GroundedSamLabeller
-      checkpoint: /models/groundedsam.pth
+pipeline runs offline, and :class:`MaskFileLabeller`, which reads masks that a segmenter
+(Grounded-SAM, ...) wrote beforehand, one PNG per image. The config group ``labeller``
+(conf/labeller/) picks one: ``navlab-data data=campus_labels labeller=mask_files
+labeller.root=...``. A user who has a model in Python plugs it in by ``_target_``: any class
+with a ``vocabulary`` and a ``label`` method as in :class:`Labeller`, e.g.
+``labeller._target_=mypackage.GroundedSamLabeller +labeller.checkpoint=/models/gsam.pth``.
 
 Label names are grouped into the 12 categories of the thesis's table 4.3 by a YAML file
 (``conf/campus/categories.yaml``, :func:`load_categories`) of the form
@@ -18,6 +18,7 @@ Label names are grouped into the 12 categories of the thesis's table 4.3 by a YA
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Protocol, runtime_checkable
@@ -25,6 +26,8 @@ from typing import Protocol, runtime_checkable
 import cv2
 import numpy as np
 import yaml
+
+from navlab.storage.atomic import atomic_write_bytes
 
 CATEGORIES = (
     "Vehicle",
@@ -134,6 +137,80 @@ class ColourHeightLabeller:
         return np.select([m for m, _ in rules], [v for _, v in rules], self.BUILDING).astype(
             np.int32
         )
+
+
+class MaskFileLabeller:
+    """Label masks written beforehand by any segmenter: ``<root>/cam<id>-<stamp_ns>.png``.
+
+    Each mask is named as its image (``images/cam<id>-<stamp_ns>.jpg``) and has its size; a
+    single-channel 8- or 16-bit PNG whose value ``v > 0`` means ``vocabulary[v - 1]`` and 0
+    unlabelled. The vocabulary is ``<root>/vocabulary.json`` (a JSON list of label names) unless
+    given. :func:`write_mask` writes such files.
+
+    Args:
+        root: the masks' directory.
+        vocabulary: the label names; default: read from ``<root>/vocabulary.json``.
+
+    Raises:
+        ValueError: the vocabulary file is missing or not a list of names.
+    """
+
+    def __init__(self, root: str | Path, *, vocabulary: Sequence[str] | None = None) -> None:
+        self.root = Path(root)
+        if vocabulary is None:
+            path = self.root / "vocabulary.json"
+            try:
+                vocabulary = json.loads(path.read_text())
+            except (OSError, ValueError) as e:
+                raise ValueError(
+                    f"{path}: cannot read the masks' vocabulary (a JSON list of label names; or "
+                    f"set labeller.vocabulary): {e}"
+                ) from e
+            if not isinstance(vocabulary, list) or not all(isinstance(v, str) for v in vocabulary):
+                raise ValueError(f"{path}: expected a JSON list of label names")
+        self.vocabulary = tuple(vocabulary)
+
+    def label(self, image: np.ndarray, *, camera_id: int, stamp_ns: int) -> np.ndarray:
+        """Reads the image's mask.
+
+        Raises:
+            ValueError: the mask is missing, unreadable, of another size, or holds a value past
+                the vocabulary; the message names the file.
+        """
+        path = self.root / f"cam{camera_id}-{stamp_ns}.png"
+        mask = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if mask is None:
+            raise ValueError(f"{path}: no readable mask for image cam{camera_id}-{stamp_ns}.jpg")
+        if mask.ndim != 2 or mask.shape != np.shape(image)[:2]:
+            raise ValueError(
+                f"{path}: expected a single-channel mask of the image's size "
+                f"{np.shape(image)[:2]}, got shape {mask.shape}"
+            )
+        if int(mask.max()) > len(self.vocabulary):
+            raise ValueError(
+                f"{path}: value {int(mask.max())} is past the vocabulary of "
+                f"{len(self.vocabulary)} labels (1..{len(self.vocabulary)}, 0 unlabelled)"
+            )
+        return mask.astype(np.int32) - 1
+
+
+def write_mask(root: str | Path, camera_id: int, stamp_ns: int, mask: np.ndarray) -> Path:
+    """Writes an (H, W) vocabulary-index mask (-1 unlabelled) as :class:`MaskFileLabeller`
+    reads it, atomically.
+
+    Raises:
+        ValueError: an index below -1 or above 65534.
+    """
+    mask = np.asarray(mask)
+    if mask.ndim != 2 or mask.min(initial=0) < -1 or mask.max(initial=0) > 65534:
+        raise ValueError(f"mask: expected (H, W) indices in -1..65534, got {mask.shape}")
+    ok, png = cv2.imencode(".png", (mask.astype(np.int64) + 1).astype(np.uint16))
+    if not ok:
+        raise ValueError("cv2.imencode failed on the mask")
+    path = Path(root) / f"cam{camera_id}-{stamp_ns}.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path, png.tobytes())
+    return path
 
 
 def load_categories(path: str | Path = DEFAULT_CATEGORIES) -> dict[str, str]:
