@@ -302,6 +302,16 @@ def campus_ingest(tmp: Path) -> dict:
     return measure(tmp)
 
 
+@benchmark
+def beogym_render(tmp: Path) -> dict:
+    """BeoGym splat frames/s at 84x84 on one core for 10k, 100k and 1M Gaussian street scenes
+    (numba CPU backend), JIT compile time, grid culling, PSNR vs the reference, beside the torch
+    backend and the thesis's 392 GPU FPS (benchmarks/beogym_render.py)."""
+    from benchmarks.beogym_render import beogym_render as measure
+
+    return measure(tmp)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("names", nargs="*", choices=[[], *BENCHMARKS], default=[])

@@ -691,6 +691,38 @@ def _campus_align(cfg: DictConfig) -> dict[str, str]:
     return {"campus_alignment": str(result.path)}
 
 
+def _beogym_sectors(cfg: DictConfig) -> dict[str, str]:
+    """``data=beogym_sectors``: a splat.ply per sector of a session, listed in its graph."""
+    from navlab.campus.sectors import SEQUENCE_GRAPH
+    from navlab.envs.beogym.build import build_splat_sectors
+
+    d = cfg.data
+    made = build_splat_sectors(
+        d.session,
+        max_gaussians=d.max_gaussians,
+        voxel_m=d.voxel_m,
+        colour_views=d.colour_views,
+        opacity=d.opacity,
+        sh_degree=d.sh_degree,
+        background=list(d.background),
+        refine=OmegaConf.to_container(d.refine, resolve=True),
+        seed=cfg.seed,
+    )
+    for m in made:
+        refined = "" if m.loss_before is None else f", L1 {m.loss_before:.4f} -> {m.loss_after:.4f}"
+        log.info(
+            "sector %d: %d Gaussians (voxel %.3g m) from %d of %d points%s, %.1f s",
+            m.index,
+            m.num_gaussians,
+            m.voxel_m,
+            m.coloured,
+            m.num_points,
+            refined,
+            m.seconds,
+        )
+    return {"sequence_graph": str(Path(d.session) / SEQUENCE_GRAPH)}
+
+
 # data=<option> -> builder returning {dataset name: path}.
 DATA_BUILDERS: dict[str, Callable[[DictConfig], dict[str, str]]] = {
     "atari_play": _atari_play,
@@ -708,6 +740,7 @@ DATA_BUILDERS: dict[str, Callable[[DictConfig], dict[str, str]]] = {
     "campus_labels": _campus_labels,
     "campus_frames": _campus_frames,
     "campus_align": _campus_align,
+    "beogym_sectors": _beogym_sectors,
 }
 
 

@@ -132,8 +132,9 @@ def test_behind_camera_is_culled_and_random_scene_is_finite():
 
 def test_unknown_backend_lists_known_ones():
     g = _scene([[0.0, 0.0, 2.0]], [[1.0, 1.0, 1.0]], [0.5])
-    with pytest.raises(ValueError, match=r"unknown backend 'gsplat'.*\['reference'\]"):
-        render(g, np.eye(4), K, W, H, backend="gsplat")
+    known = r"\['cpu', 'gsplat', 'reference', 'torch'\]"
+    with pytest.raises(ValueError, match=rf"unknown backend 'nope'.*{known}"):
+        render(g, np.eye(4), K, W, H, backend="nope")
 
 
 def test_quaternion_turns_an_elongated_gaussian():

@@ -11,3 +11,4 @@ gymnasium.register(
     id="navlab/StreetLearn-v0", entry_point="navlab.envs.streetlearn.env:StreetLearnEnv"
 )
 gymnasium.register(id="navlab/PointNav-v0", entry_point="navlab.envs.pointnav.env:PointNavEnv")
+gymnasium.register(id="navlab/BeoGym-v0", entry_point="navlab.envs.beogym.env:BeoGymEnv")

@@ -7,6 +7,7 @@ evaluated at the world-frame direction from the camera centre to each Gaussian.
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -208,7 +209,26 @@ def render_reference(
 
 
 Renderer = Callable[..., np.ndarray]
-BACKENDS: dict[str, Renderer] = {"reference": render_reference}
+# backend name -> "module:function"; modules load on first use, so optional extras (gsplat on
+# CUDA) only matter to the users who pick them.
+BACKENDS: dict[str, str] = {
+    "reference": "navlab.envs.beogym.render:render_reference",
+    "cpu": "navlab.envs.beogym.render_cpu:render_cpu",
+    "torch": "navlab.envs.beogym.render_torch:render_torch",
+    "gsplat": "navlab.envs.beogym.render_gsplat:render_gsplat",
+}
+
+
+def renderer(backend: str) -> Renderer:
+    """The render function of ``backend`` (one of :data:`BACKENDS`).
+
+    Raises:
+        ValueError: an unknown backend.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"render: unknown backend {backend!r}; known: {sorted(BACKENDS)}")
+    module, name = BACKENDS[backend].split(":")
+    return getattr(importlib.import_module(module), name)
 
 
 def render(
@@ -238,6 +258,4 @@ def render(
     Raises:
         ValueError: an unknown backend or a malformed camera.
     """
-    if backend not in BACKENDS:
-        raise ValueError(f"render: unknown backend {backend!r}; known: {sorted(BACKENDS)}")
-    return BACKENDS[backend](gaussians, viewmat, K, width, height, background=background)
+    return renderer(backend)(gaussians, viewmat, K, width, height, background=background)
