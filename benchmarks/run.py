@@ -312,6 +312,14 @@ def beogym_render(tmp: Path) -> dict:
     return measure(tmp)
 
 
+@benchmark
+def beogym_env(tmp: Path) -> dict:
+    """BeoGym step latency on the synthetic campus (ordinary steps and the worst at a sector
+    switch) and the 1280 x 720 Fig. 5.1 frame rate (benchmarks/beogym_env.py)."""
+    from benchmarks.beogym_env import beogym_env as measure
+
+    return measure(tmp)
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("names", nargs="*", choices=[[], *BENCHMARKS], default=[])

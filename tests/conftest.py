@@ -2,6 +2,19 @@
 
 from __future__ import annotations
 
+import contextlib
+import importlib
+import logging
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import tomllib
+import traceback
+import warnings
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -80,3 +93,152 @@ def yaw_pose(yaw: float, x: float, y: float, z: float = 0.0) -> np.ndarray:
     T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
     T[:3, 3] = [x, y, z]
     return T
+
+
+# -- The console scripts in this process -------------------------------------------------------
+# A navlab-* subprocess pays ~3-5 s of interpreter start and torch/lightning imports before its
+# Hydra app runs; run_cli calls the same entry function here and gives back what the process
+# would have: its exit status and its output. Keep a real subprocess for what only a process
+# shows (a kill and resume, the installed script itself).
+
+BIN = Path(sys.executable).parent
+PYPROJECT = CONF.parent / "pyproject.toml"
+
+
+def cli_entry(command: str) -> Callable[[], None]:
+    """The function that console script ``command`` runs ([project.scripts] of pyproject.toml).
+
+    Raises:
+        KeyError: ``command`` is not one of the project's console scripts.
+    """
+    with open(PYPROJECT, "rb") as f:
+        scripts = tomllib.load(f)["project"]["scripts"]
+    if command not in scripts:
+        raise KeyError(f"{command}: not in [project.scripts] of {PYPROJECT} ({sorted(scripts)})")
+    module, _, name = scripts[command].partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+@contextlib.contextmanager
+def _fd_captured(fd: int, stream: str) -> Iterator[list[str]]:
+    """Sends file descriptor ``fd`` and ``sys.<stream>`` to a temporary file, so that native
+    code and worker processes are captured too; the list holds the text once the block ends."""
+    text: list[str] = []
+    getattr(sys, stream).flush()
+    saved_stream, saved_fd = getattr(sys, stream), os.dup(fd)
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), fd)
+        replacement = open(  # noqa: SIM115 - closed with the block below
+            fd, "w", buffering=1, encoding="utf-8", errors="replace", closefd=False
+        )
+        setattr(sys, stream, replacement)
+        try:
+            yield text
+        finally:
+            replacement.flush()
+            setattr(sys, stream, saved_stream)
+            os.dup2(saved_fd, fd)
+            os.close(saved_fd)
+            tmp.seek(0)
+            text.append(tmp.read().decode("utf-8", errors="replace"))
+
+
+def _logging_state() -> dict[logging.Logger, tuple]:
+    loggers = [logging.getLogger(), *logging.Logger.manager.loggerDict.values()]
+    return {
+        lg: (lg.level, list(lg.handlers), list(lg.filters), lg.propagate, lg.disabled)
+        for lg in loggers
+        if isinstance(lg, logging.Logger)
+    }
+
+
+def _restore_logging(saved: dict[logging.Logger, tuple], disable: int) -> None:
+    """Puts back each logger's level, handlers and filters; closes the handlers a run added
+    (Hydra's console and <job>.log handlers) wherever they are."""
+    before = {h for state in saved.values() for h in state[1]}
+    for lg, state in _logging_state().items():
+        for handler in state[1]:
+            if handler not in before:
+                lg.removeHandler(handler)
+                handler.close()
+        if lg in saved:
+            lg.level, handlers, filters, lg.propagate, lg.disabled = saved[lg]
+            lg.handlers[:], lg.filters[:] = handlers, filters
+    logging.disable(disable)
+
+
+def _deterministic_algorithms() -> tuple[bool, bool]:
+    return (
+        torch.are_deterministic_algorithms_enabled(),
+        torch.is_deterministic_algorithms_warn_only_enabled(),
+    )
+
+
+@contextlib.contextmanager
+def _isolated_process_state() -> Iterator[None]:
+    """Restores what a navlab app changes for the rest of its process: argv, cwd, environment
+    (PL_GLOBAL_SEED, CUBLAS_WORKSPACE_CONFIG, hydra.job.env_set), torch threads and determinism,
+    the global RNGs, warning filters, logging (Hydra's dictConfig, navlab.cli._setup) and the
+    signal handlers (Lightning's); Hydra's global state is cleared before and after."""
+    argv, cwd, environ = list(sys.argv), os.getcwd(), dict(os.environ)
+    threads = torch.get_num_threads()
+    deterministic = _deterministic_algorithms()
+    # Lightning's seed_everything seeds numpy's legacy global generator.
+    rng = (random.getstate(), np.random.get_state(), torch.random.get_rng_state())  # noqa: NPY002
+    signals = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    logs, disable = _logging_state(), logging.root.manager.disable
+    GlobalHydra.instance().clear()
+    try:
+        with warnings.catch_warnings():
+            yield
+    finally:
+        GlobalHydra.instance().clear()
+        _restore_logging(logs, disable)
+        for s, handler in signals.items():
+            signal.signal(s, handler)
+        random.setstate(rng[0])
+        np.random.set_state(rng[1])  # noqa: NPY002
+        torch.random.set_rng_state(rng[2])
+        if deterministic != _deterministic_algorithms():  # the call imports torch._inductor
+            torch.use_deterministic_algorithms(deterministic[0], warn_only=deterministic[1])
+        torch.set_num_threads(threads)
+        for key in set(os.environ) - set(environ):
+            del os.environ[key]
+        os.environ.update(environ)
+        os.chdir(cwd)
+        sys.argv[:] = argv
+
+
+def run_cli(command: str, *overrides: str) -> subprocess.CompletedProcess:
+    """Runs console script ``command`` (e.g. ``navlab-rl``) with Hydra ``overrides`` in this
+    process, as ``subprocess.run([BIN / command, *overrides], capture_output=True, text=True)``
+    would run it.
+
+    Args:
+        command: a [project.scripts] name of pyproject.toml.
+        *overrides: its command-line arguments.
+
+    Returns:
+        The exit status (``sys.exit``'s code; 0 when the app returns; 1 and the traceback on
+        stderr for an exception that escapes Hydra) and the text written to stdout and stderr,
+        at the file-descriptor level.
+    """
+    entry = cli_entry(command)
+    args = [str(BIN / command), *overrides]
+    with (
+        _isolated_process_state(),
+        _fd_captured(1, "stdout") as out,
+        _fd_captured(2, "stderr") as err,
+    ):
+        sys.argv[:] = args
+        try:
+            entry()
+            code = 0
+        except SystemExit as exit_:
+            code = exit_.code if isinstance(exit_.code, int) else int(exit_.code is not None)
+            if isinstance(exit_.code, str):
+                print(exit_.code, file=sys.stderr)
+        except Exception:
+            traceback.print_exc()
+            code = 1
+    return subprocess.CompletedProcess(args, code, out[0], err[0])

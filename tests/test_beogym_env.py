@@ -11,12 +11,15 @@ from pathlib import Path
 import gymnasium
 import numpy as np
 import pytest
+import torch
 from beogym_scenes import SLOPE, sector_pose, write_scene
+from conftest import run_cli
 from gymnasium.utils.env_checker import check_env
 from omegaconf import OmegaConf
 
 import navlab.envs  # noqa: F401 - registers navlab/BeoGym-v0
 from navlab.campus.sectors import relative_transform
+from navlab.encoders import NatureCNN, save_encoder
 from navlab.envs.beogym.env import BeoGymEnv
 from navlab.envs.beogym.gaussians import load_ply
 from navlab.envs.beogym.render import render_reference
@@ -254,3 +257,40 @@ def test_make_env_wraps_it_for_torchrl(scene_root, one_torch_thread):
     obs, _ = ref.reset()
     assert np.array_equal(td["pixels"][0, 0].numpy(), obs["pixels"].transpose(2, 0, 1))
     env.close()
+
+
+def test_navlab_rl_trains_frozen_encoder_ppo_in_beogym(scene_root, tmp_path):
+    torch.manual_seed(0)
+    artifact = tmp_path / "encoder.pt"
+    config = {"_target_": "navlab.encoders.NatureCNN", "in_channels": 3, "embedding_dim": 32}
+    save_encoder(artifact, NatureCNN(in_channels=3, embedding_dim=32), config)
+    run_dir = tmp_path / "rl"
+    out = run_cli(
+        "navlab-rl",
+        "env=beogym",
+        f"env.kwargs.scene={scene_root}",
+        f"encoder.artifact={artifact}",
+        f"hydra.run.dir={run_dir}",
+        "env.num_envs=2",
+        "ppo.total_frames=64",
+        "ppo.frames_per_batch=32",
+        "ppo.minibatch_size=16",
+        "ppo.epochs=1",
+        "ppo.eval_every=0",
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "trained 64 frames" in out.stdout
+    assert (run_dir / "checkpoints" / "last.pt").is_file()
+    # a scene without splats is one clear error naming the builder
+    bare = tmp_path / "bare"
+    write_scene(bare, sectors=2)
+    graph = bare / "sequence_graph.json"
+    graph.write_text(graph.read_text().replace('"splat"', '"no_splat"'))
+    out = run_cli(
+        "navlab-rl",
+        "env=beogym",
+        f"env.kwargs.scene={bare}",
+        f"encoder.artifact={artifact}",
+        f"hydra.run.dir={tmp_path / 'rl2'}",
+    )
+    assert out.returncode == 2 and "data=beogym_sectors" in out.stderr

@@ -4,27 +4,19 @@ the frozen artifact -> memory model (mdn_rnn) -> PPO in navlab/PointNav-v0 with 
 planning over the reconstructed BEV."""
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 import torch
+from conftest import run_cli
 
 from navlab.encoders import load_encoder, read_artifact
 from navlab.rl.robustness import AnchorStateCheck, load_anchors
 
-BIN = Path(sys.executable).parent
 BEV = ["data.bev_size=16", "data.bev_metres=16.0"]
 
 
 def run(command, tmp, *overrides):
-    out = subprocess.run(
-        [str(BIN / command), f"paths.data_dir={tmp / 'data'}", *overrides],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    out = run_cli(command, f"paths.data_dir={tmp / 'data'}", *overrides)
     assert out.returncode == 0, out.stderr[-3000:]
     return out.stdout
 

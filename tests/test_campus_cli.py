@@ -2,28 +2,20 @@
 sectors and the sequence graph -> labels; a bag without a configured topic is one line."""
 
 import json
-import subprocess
-import sys
-from pathlib import Path
+
+from conftest import run_cli
 
 from navlab.campus import SyntheticTruth
 from navlab.campus.sectors import read_sequence_graph
 
-BIN = Path(sys.executable).parent
-
 
 def navlab_data(tmp_path, option, *overrides):
-    return subprocess.run(
-        [
-            str(BIN / "navlab-data"),
-            f"data={option}",
-            f"paths.data_dir={tmp_path}",
-            f"hydra.run.dir={tmp_path / 'logs' / option}",
-            *overrides,
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
+    return run_cli(
+        "navlab-data",
+        f"data={option}",
+        f"paths.data_dir={tmp_path}",
+        f"hydra.run.dir={tmp_path / 'logs' / option}",
+        *overrides,
     )
 
 

@@ -1,25 +1,21 @@
 """navlab-data end to end: a tiny real ALE recording through the Hydra app."""
 
 import json
-import subprocess
-import sys
-from pathlib import Path
+
+from conftest import run_cli
 
 from navlab.storage import FrameDataset
 
-BIN = Path(sys.executable).parent
-
 
 def navlab_data(tmp_path, *overrides):
-    cmd = [
-        str(BIN / "navlab-data"),
+    return run_cli(
+        "navlab-data",
         f"paths.data_dir={tmp_path / 'data'}",
         f"hydra.run.dir={tmp_path / 'log'}",
         "data.num_envs=2",
         "data.shard_size=200",
         *overrides,
-    ]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    )
 
 
 def test_records_each_game_and_writes_a_run_manifest(tmp_path):

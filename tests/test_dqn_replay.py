@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_cli
 
 from navlab.envs.atari import dqn_replay, import_dqn_replay, record_play
 from navlab.storage import FrameDataset, ShardWriter
@@ -292,18 +293,15 @@ def test_resume_refuses_another_game_or_a_recording(replay, tmp_path) -> None:
 
 
 def test_navlab_data_imports_through_the_hydra_app(replay, tmp_path) -> None:
-    import subprocess
-    import sys
-
     logs, _, _ = replay
     cmd = [
-        str(Path(sys.executable).parent / "navlab-data"),
+        "navlab-data",
         "data=dqn_replay",
         f"data.source={logs.parent}",
         f"paths.data_dir={tmp_path}",
         f"hydra.run.dir={tmp_path}/log",
     ]
-    out = subprocess.run([*cmd, "data.games=[Pong]"], capture_output=True, text=True, timeout=120)
+    out = run_cli(*cmd, "data.games=[Pong]")
     assert out.returncode == 0, out.stderr[-2000:]
     via_cli = FrameDataset(tmp_path / "atari_play" / "Pong")
     direct = import_(logs, tmp_path / "direct")
@@ -311,5 +309,5 @@ def test_navlab_data_imports_through_the_hydra_app(replay, tmp_path) -> None:
     assert (via_cli.frames(range(len(direct))) == direct.frames(range(len(direct)))).all()
     for name in ("reward", "terminal", "truncated", "episode", "action", "step"):
         assert (via_cli.column(name) == direct.column(name)).all(), name
-    out = subprocess.run([*cmd, "data.games=[Pong,Qbert]"], capture_output=True, text=True)
+    out = run_cli(*cmd, "data.games=[Pong,Qbert]")
     assert out.returncode == 2 and "exactly one game" in out.stderr

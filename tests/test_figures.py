@@ -2,17 +2,15 @@
 
 import csv
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_cli
 
 from navlab.figures import episode_weighted_mean, read_metrics, smooth_rewards
 from navlab.figures.quickstart import collect, write_report
 
-BIN = Path(sys.executable).parent
 HEADER = ["iteration", "frames", "wall_s", "train/episode_reward", "train/episodes"]
 
 
@@ -121,16 +119,11 @@ def test_write_report_writes_table_figure_and_markdown(tmp_path):
 
 
 def test_navlab_figure_needs_runs_and_writes_the_report(tmp_path):
-    cmd = [str(BIN / "navlab-figure"), f"hydra.run.dir={tmp_path / 'log'}"]
-    missing = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    cmd = ["navlab-figure", f"hydra.run.dir={tmp_path / 'log'}"]
+    missing = run_cli(*cmd)
     assert missing.returncode == 2
     assert "navlab-figure: error: runs: required" in missing.stderr
     _fake_runs(tmp_path)
-    done = subprocess.run(
-        [*cmd, f"runs={tmp_path}", "figure.encoders=[vep]"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    done = run_cli(*cmd, f"runs={tmp_path}", "figure.encoders=[vep]")
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "report.md").is_file()

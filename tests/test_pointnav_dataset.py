@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import run_cli
 
 from navlab.envs.pointnav import DiffDrive, make_town, render_bev, render_fpv
 from navlab.envs.pointnav.dataset import GOAL_TOL_M, goal_in_robot_frame, record_fpv_bev
@@ -202,26 +203,17 @@ def test_bad_args(tmp_path, change, match):
 
 
 def navlab_data_fpv_bev(tmp_path, towns):
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    return subprocess.run(
-        [
-            str(Path(sys.executable).parent / "navlab-data"),
-            "data=fpv_bev",
-            f"paths.data_dir={tmp_path}",
-            f"hydra.run.dir={tmp_path / 'log'}",
-            "data.frames_per_split=40",
-            "data.fpv_size=32",
-            "data.bev_size=16",
-            "data.town.size=[3,3]",
-            "data.town.tile_m=12.0",
-            f"data.towns={towns}",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
+    return run_cli(
+        "navlab-data",
+        "data=fpv_bev",
+        f"paths.data_dir={tmp_path}",
+        f"hydra.run.dir={tmp_path / 'log'}",
+        "data.frames_per_split=40",
+        "data.fpv_size=32",
+        "data.bev_size=16",
+        "data.town.size=[3,3]",
+        "data.town.tile_m=12.0",
+        f"data.towns={towns}",
     )
 
 

@@ -5,13 +5,13 @@ from __future__ import annotations
 import json
 import logging
 import subprocess
-import sys
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from conftest import run_cli
 from omegaconf import OmegaConf
 from torch import nn
 from torchrl.envs import TransformedEnv
@@ -25,7 +25,6 @@ from navlab.storage import FrameDataset
 from navlab.storage.atomic import sha256_file
 
 NAMES = ["NOOP", "FIRE", "RIGHT", "LEFT", "RIGHTFIRE", "LEFTFIRE"]  # SpaceInvaders' minimal set
-BIN = Path(sys.executable).parent
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -234,16 +233,15 @@ def test_bad_run_directories_are_named(tmp_path: Path) -> None:
 
 
 def navlab_data(tmp_path: Path, *overrides: str) -> subprocess.CompletedProcess:
-    cmd = [
-        str(BIN / "navlab-data"),
+    return run_cli(
+        "navlab-data",
         f"paths.data_dir={tmp_path / 'data'}",
         f"hydra.run.dir={tmp_path / 'log'}",
         "data.games=[SpaceInvaders]",
         "data.num_envs=2",
         "data.shard_size=200",
         *overrides,
-    ]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    )
 
 
 def test_navlab_data_records_with_a_policy(tmp_path: Path) -> None:

@@ -4,11 +4,11 @@ import csv
 import json
 import math
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
+from conftest import BIN, run_cli
 from torchrl.envs import TransformedEnv
 
 from navlab.encoders import NatureCNN, save_encoder
@@ -16,7 +16,6 @@ from navlab.rl import FrozenEncoder, make_env
 from navlab.rl.ppo import LAST_CHECKPOINT, PPOConfig, derive_sizes, ppo_config, train_ppo
 from navlab.storage.atomic import sha256_file
 
-BIN = Path(sys.executable).parent
 TINY = {"frames_per_batch": 64, "minibatch_size": 32, "epochs": 2, "checkpoint_every": 2}
 
 
@@ -41,16 +40,20 @@ def artifacts(tmp_path_factory):
     return {c: _artifact(root / f"enc{c}.pt", c) for c in (1, 4)}
 
 
-def navlab_rl(artifact, run_dir, *overrides):
-    cmd = [
-        str(BIN / "navlab-rl"),
+def navlab_rl(artifact, run_dir, *overrides, process=False):
+    """navlab-rl in this process (run_cli), or with ``process`` the installed console script in
+    a process of its own."""
+    args = [
         *([f"encoder.artifact={artifact}"] if artifact else []),
         f"hydra.run.dir={run_dir}",
         "env.game=Pong",
         "env.num_envs=2",
         *overrides,
     ]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    if process:
+        cmd = [str(BIN / "navlab-rl"), *args]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    return run_cli("navlab-rl", *args)
 
 
 def test_sizes_round_total_frames_up_to_whole_batches():
@@ -200,13 +203,15 @@ def test_encoder_input_shape_mismatch_fails_before_training(artifacts, tmp_path)
 
 
 @pytest.mark.parametrize(
-    ("artifact", "message"),
+    ("artifact", "message", "process"),
     [
-        (None, "required, e.g. encoder.artifact=path/to/encoder.pt"),
-        ("missing.pt", "no encoder artifact at missing.pt"),
+        # The installed script in a real process: the one line is all of its stderr.
+        (None, "required, e.g. encoder.artifact=path/to/encoder.pt", True),
+        ("missing.pt", "no encoder artifact at missing.pt", False),
     ],
+    ids=["process", "in_process"],
 )
-def test_missing_artifact_is_one_line(tmp_path, artifact, message):
-    out = navlab_rl(artifact, tmp_path / "run")
+def test_missing_artifact_is_one_line(tmp_path, artifact, message, process):
+    out = navlab_rl(artifact, tmp_path / "run", process=process)
     assert out.returncode == 2
     assert out.stderr.strip() == f"navlab-rl: error: encoder.artifact: {message}"

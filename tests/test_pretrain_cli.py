@@ -3,18 +3,15 @@
 import csv
 import json
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import pytest
 import torch
-from conftest import group_options, write_game
+from conftest import BIN, group_options, run_cli, write_game
 
 from navlab.encoders import load_encoder, read_artifact
 from navlab.storage import FrameDataset
 
-BIN = Path(sys.executable).parent
 GAMES = ("DemonAttack", "SpaceInvaders")
 
 
@@ -33,8 +30,9 @@ def data_dir(tmp_path_factory):
 
 
 def pretrain(data_dir, run_dir, *overrides, wait=True):
-    cmd = [
-        str(BIN / "navlab-pretrain"),
+    """navlab-pretrain in this process (run_cli); ``wait=False`` starts the installed console
+    script in a process of its own and returns it (a run to kill)."""
+    args = [
         f"paths.data_dir={data_dir}",
         f"hydra.run.dir={run_dir}",
         "data.datamodule.batch_size=8",
@@ -45,8 +43,9 @@ def pretrain(data_dir, run_dir, *overrides, wait=True):
         *overrides,
     ]
     if not wait:
+        cmd = [str(BIN / "navlab-pretrain"), *args]
         return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    return run_cli("navlab-pretrain", *args)
 
 
 def metric_rows(run_dir):

@@ -2,12 +2,10 @@
 
 import csv
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 import torch
+from conftest import run_cli
 from tensordict import TensorDict
 from torchrl.objectives import ClipPPOLoss
 
@@ -15,9 +13,6 @@ from navlab.encoders import to_float_image
 from navlab.rl import StackedEncoder, make_env, make_heads
 from navlab.rl.evaluate import evaluate_checkpoint, evaluate_policy
 from navlab.rl.ppo import LAST_CHECKPOINT, PPOConfig, train_ppo
-
-BIN = Path(sys.executable).parent
-
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -129,13 +124,9 @@ def test_e2e_updates_train_the_encoder_and_its_checkpoint_evaluates(tmp_path):
     assert result["returns"] == evaluate_policy(_pong(trunk, seed=7), actor, episodes=2)
 
 
-def _navlab(app: str, *overrides: str) -> subprocess.CompletedProcess:
-    return subprocess.run([str(BIN / app), *overrides], capture_output=True, text=True, timeout=300)
-
-
 def test_navlab_rl_e2e_runs_end_to_end(tmp_path):
     run = tmp_path / "run"
-    out = _navlab(
+    out = run_cli(
         "navlab-rl",
         "encoder=e2e",
         "encoder.arch.embedding_dim=16",
@@ -168,7 +159,7 @@ def test_navlab_rl_e2e_runs_end_to_end(tmp_path):
 
 def test_navlab_rl_reaches_a_gymnasium_pixel_env(tmp_path):
     run = tmp_path / "run"
-    out = _navlab(
+    out = run_cli(
         "navlab-rl",
         "env=catch",
         "encoder=e2e",
@@ -194,7 +185,7 @@ def test_navlab_rl_reaches_a_gymnasium_pixel_env(tmp_path):
 
 @pytest.mark.parametrize("name", ["e2e", "frozen"])
 def test_navlab_pretrain_refuses_the_rl_encoder_names(name, tmp_path):
-    out = _navlab("navlab-pretrain", f"encoder={name}", f"hydra.run.dir={tmp_path / 'run'}")
+    out = run_cli("navlab-pretrain", f"encoder={name}", f"hydra.run.dir={tmp_path / 'run'}")
     assert out.returncode != 0
     assert f"Could not find 'encoder/{name}'" in out.stderr
     assert "nature_cnn" in out.stderr  # the options it does take
@@ -212,7 +203,7 @@ def test_navlab_pretrain_refuses_the_rl_encoder_names(name, tmp_path):
     ],
 )
 def test_navlab_rl_refuses_other_encoders(overrides, message, tmp_path):
-    out = _navlab("navlab-rl", *overrides, f"hydra.run.dir={tmp_path / 'run'}")
+    out = run_cli("navlab-rl", *overrides, f"hydra.run.dir={tmp_path / 'run'}")
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"navlab-rl: error: {message}"), out.stderr

@@ -5,12 +5,12 @@ import dataclasses
 import logging
 import shutil
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 import torch
+from conftest import BIN, run_cli
 from torchrl.envs import TransformedEnv
 
 from navlab.encoders import NatureCNN, save_encoder
@@ -25,9 +25,6 @@ from navlab.rl.ppo import (
     train_ppo,
 )
 from navlab.tracking.runs import config_changes, find_resume_dir
-
-BIN = Path(sys.executable).parent
-
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -64,14 +61,12 @@ def artifact(tmp_path_factory):
     return save_encoder(path, NatureCNN(in_channels=1, embedding_dim=16), config)
 
 
+def _args(artifact, hydra_dir, *extra):
+    return [f"encoder.artifact={artifact}", f"hydra.run.dir={hydra_dir}", *RUN, *extra]
+
+
 def _command(artifact, hydra_dir, *extra):
-    return [
-        str(BIN / "navlab-rl"),
-        f"encoder.artifact={artifact}",
-        f"hydra.run.dir={hydra_dir}",
-        *RUN,
-        *extra,
-    ]
+    return [str(BIN / "navlab-rl"), *_args(artifact, hydra_dir, *extra)]
 
 
 def _start(artifact, hydra_dir, *extra) -> subprocess.Popen:
@@ -153,7 +148,12 @@ def test_killed_and_resumed_run_equals_the_uninterrupted_run(artifact, tmp_path,
     killed = tmp_path / "killed"
     at = _kill_after_first_checkpoints(artifact, killed, *collector)
     assert 2 <= at < ITERATIONS
-    out = _finish(_start(artifact, tmp_path / "hydra", f"resume={killed}", *collector))
+    # The resumed run in this process, while the uninterrupted one goes on in its own.
+    resumed = run_cli(
+        "navlab-rl", *_args(artifact, tmp_path / "hydra", f"resume={killed}", *collector)
+    )
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    out = resumed.stdout + resumed.stderr
     assert f"resuming {killed}" in out
     assert f"at iteration {at} " in out and "start new games" in out
     _finish(whole)
@@ -180,19 +180,14 @@ def test_resume_refuses_changed_settings_and_a_new_run_refuses_the_dir(artifact,
     (run / "config.yaml").write_text("seed: 0\n")
     (run / LAST_CHECKPOINT).parent.mkdir()
     (run / LAST_CHECKPOINT).write_bytes(b"")
-    out = subprocess.run(
-        _command(artifact, tmp_path / "hydra", f"resume={run}"),
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    out = run_cli("navlab-rl", *_args(artifact, tmp_path / "hydra", f"resume={run}"))
     assert out.returncode == 2
     line = out.stderr.strip().splitlines()[-1]
     assert line.startswith("navlab-rl: error: resume: this command's settings differ from the run")
     assert "env.game: <unset> -> Pong" in line and "ppo.lr: <unset> -> 0.00025" in line
     assert "seed: " not in line and "resume: " not in line.removeprefix("navlab-rl: error: resume:")
     # Without resume=, the run directory is not overwritten.
-    out = subprocess.run(_command(artifact, run), capture_output=True, text=True, timeout=300)
+    out = run_cli("navlab-rl", *_args(artifact, run))
     assert out.returncode == 2
     assert out.stderr.strip() == (
         f"navlab-rl: error: {run} already holds a run: continue it with resume={run} "

@@ -5,11 +5,11 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_cli
 
 from navlab.envs.streetlearn import (
     DirectoryDataset,
@@ -21,7 +21,6 @@ from navlab.envs.streetlearn import (
 from navlab.envs.streetlearn.env import StreetLearnEnv
 from navlab.storage import FrameDataset
 
-BIN = Path(sys.executable).parent
 # 2 x 2 blocks of 64 x 32 panoramas: 86 panos, generated in well under a second.
 TINY_CITY = (
     "data=synthetic_city",
@@ -34,13 +33,9 @@ RESPAWN_RADIUS_M = 5.0
 
 
 def navlab_data(data_dir: Path, log_dir: Path, *overrides: str) -> subprocess.CompletedProcess:
-    cmd = [
-        str(BIN / "navlab-data"),
-        f"paths.data_dir={data_dir}",
-        f"hydra.run.dir={log_dir}",
-        *overrides,
-    ]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    return run_cli(
+        "navlab-data", f"paths.data_dir={data_dir}", f"hydra.run.dir={log_dir}", *overrides
+    )
 
 
 def one_line_error(out: subprocess.CompletedProcess) -> str:

@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import csv
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from conftest import run_cli
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
@@ -24,7 +23,6 @@ from navlab.rl.ppo import LAST_CHECKPOINT
 from navlab.storage import FrameDataset
 from navlab.storage.atomic import sha256_file
 
-BIN = Path(sys.executable).parent
 CITY = "synthetic_3"
 EMBEDDING_DIM = 16
 # (T, B) actions: both envs turn both ways and try to move forward.
@@ -33,22 +31,27 @@ ACTIONS = torch.tensor([[1, 4], [0, 0], [2, 3], [0, 0], [4, 1]])
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
+def _city_spec(data_dir: Path) -> dict:
+    """conf/env/city/synthetic_3.yaml's city in ``data_dir``, min_graph_depth included: a
+    dataset opens once per process with one depth, and navlab-rl runs in this process too."""
+    dataset = data_dir / "streetlearn" / CITY
+    return {"name": CITY, "dataset": str(dataset), "region": None, "min_graph_depth": 0}
+
+
 @pytest.fixture(scope="module")
 def data_dir(tmp_path_factory) -> Path:
     """synthetic_3 (2 x 2 blocks) where conf/env/city/synthetic_3.yaml looks, and 300 frames of
     its planner play data where data=streetlearn_play looks."""
     root = tmp_path_factory.mktemp("data")
-    city = write_city(
-        root / "streetlearn" / CITY, 3, blocks=(2, 2), pano_size=(64, 32), progress=False
-    )
-    spec = {"name": CITY, "dataset": str(city), "region": None}
+    write_city(root / "streetlearn" / CITY, 3, blocks=(2, 2), pano_size=(64, 32), progress=False)
+    spec = _city_spec(root)
     record_city_play(spec, root / "streetlearn_play" / CITY, num_frames=300, progress=False)
     return root
 
 
 @pytest.fixture(scope="module")
 def city(data_dir) -> dict:
-    return {"name": CITY, "dataset": str(data_dir / "streetlearn" / CITY)}
+    return _city_spec(data_dir)
 
 
 def _rollout(env, actions: torch.Tensor) -> TensorDict:
@@ -113,8 +116,7 @@ def test_frozen_encoder_stacks_embeddings_then_the_odometry(city):
 
 
 def _navlab(app: str, data_dir: Path, run_dir: Path, *overrides: str):
-    cmd = [str(BIN / app), f"paths.data_dir={data_dir}", f"hydra.run.dir={run_dir}", *overrides]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    return run_cli(app, f"paths.data_dir={data_dir}", f"hydra.run.dir={run_dir}", *overrides)
 
 
 @pytest.fixture(scope="module")

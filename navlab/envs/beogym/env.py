@@ -23,7 +23,7 @@ from navlab.envs.beogym.motion import BodyPose, TerrainMotion, intrinsics
 from navlab.envs.beogym.render import BACKENDS, render
 from navlab.envs.beogym.scene import Scene, SectorData
 from navlab.envs.pointnav.dataset import goal_in_robot_frame
-from navlab.envs.pointnav.env import ACTION_MODES, DISCRETE_ACTIONS, action_to_velocity
+from navlab.envs.pointnav.env import ACTION_MODES, DISCRETE_ACTIONS, command
 from navlab.envs.pointnav.robot import DiffDrive, camera_due
 
 BENCHMARK_SIZE = (1280, 720)  # Fig. 5.1's frame (width, height): fpv_size=[1280, 720]
@@ -212,23 +212,14 @@ class BeoGymEnv(Env[dict, np.ndarray]):
         T = self.scene.transform(self.pose.sector, sector)
         return T[:3, :3] @ point + T[:3, 3]
 
+    @property
+    def robot(self) -> DiffDrive:
+        """The differential drive under the terrain motion model."""
+        return self.motion.robot
+
     def velocity(self, action: np.ndarray | int) -> tuple[float, float]:
         """The (v, omega) an action of this env's action space commands."""
-        if self.actions == "discrete":
-            if not self.action_space.contains(action):
-                raise ValueError(
-                    f"BeoGymEnv: action must be an integer in [0, {self.action_space.n}), "
-                    f"got {action!r}"
-                )
-            _, throttle, steer = DISCRETE_ACTIONS[int(action)]
-        else:
-            pair = np.asarray(action, dtype=np.float64)
-            if pair.shape != (2,) or not np.isfinite(pair).all():
-                raise ValueError(
-                    f"BeoGymEnv: action must be a finite (throttle, steer) pair, got {action!r}"
-                )
-            throttle, steer = pair
-        return action_to_velocity(self.motion.robot, throttle, steer)
+        return command(self, action)
 
     def _candidates(self, sector: int) -> list[tuple[int, np.ndarray, np.ndarray]]:
         """Goal cells of ``sector`` and its neighbours: (sector, own-frame points, points in

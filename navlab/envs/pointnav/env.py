@@ -68,6 +68,34 @@ def action_to_velocity(robot: DiffDrive, throttle: float, steer: float) -> tuple
     return (throttle + 1.0) / 2.0 * robot.max_linear, steer * robot.max_angular
 
 
+def command(env: Any, action: np.ndarray | int) -> tuple[float, float]:
+    """The (v, omega) an action commands in ``env`` (PointNav or BeoGym: ``env.actions``,
+    ``env.action_space``, ``env.robot``); bad actions are errors naming the env's class.
+
+    Args:
+        env: the env.
+        action: a (2,) ``(throttle, steer)`` or a discrete action index.
+
+    Returns:
+        ``(v, omega)`` in m/s and rad/s.
+    """
+    name = type(env).__name__
+    if env.actions == "discrete":
+        if not env.action_space.contains(action):
+            raise ValueError(
+                f"{name}: action must be an integer in [0, {env.action_space.n}), got {action!r}"
+            )
+        _, throttle, steer = DISCRETE_ACTIONS[int(action)]
+    else:
+        pair = np.asarray(action, dtype=np.float64)
+        if pair.shape != (2,) or not np.isfinite(pair).all():
+            raise ValueError(
+                f"{name}: action must be a finite (throttle, steer) pair, got {action!r}"
+            )
+        throttle, steer = pair
+    return action_to_velocity(env.robot, throttle, steer)
+
+
 def velocity_to_action(robot: DiffDrive, v: float, omega: float) -> np.ndarray:
     """The inverse of :func:`action_to_velocity`: the (2,) float32 (throttle, steer) that
     commands (v, omega), clipped to [-1, 1] (so a reverse speed becomes a stop)."""
@@ -315,29 +343,8 @@ class PointNavEnv(Env[dict, np.ndarray]):
         )
 
     def velocity(self, action: np.ndarray | int) -> tuple[float, float]:
-        """The (v, omega) an action of this env's action space commands.
-
-        Args:
-            action: a (2,) ``(throttle, steer)`` or a discrete action index.
-
-        Returns:
-            ``(v, omega)`` in m/s and rad/s.
-        """
-        if self.actions == "discrete":
-            if not self.action_space.contains(action):
-                raise ValueError(
-                    f"PointNavEnv: action must be an integer in [0, {self.action_space.n}), "
-                    f"got {action!r}"
-                )
-            _, throttle, steer = DISCRETE_ACTIONS[int(action)]
-        else:
-            pair = np.asarray(action, dtype=np.float64)
-            if pair.shape != (2,) or not np.isfinite(pair).all():
-                raise ValueError(
-                    f"PointNavEnv: action must be a finite (throttle, steer) pair, got {action!r}"
-                )
-            throttle, steer = pair
-        return action_to_velocity(self.robot, throttle, steer)
+        """The (v, omega) an action of this env's action space commands (:func:`command`)."""
+        return command(self, action)
 
     def _advance_waypoints(self) -> None:
         """Reaches the farthest waypoint ahead within the radius, and all before it."""
