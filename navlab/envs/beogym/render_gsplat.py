@@ -1,4 +1,4 @@
-"""The ``"gsplat"`` backend: gsplat's CUDA rasteriser (an optional extra, ``pip install gsplat``).
+"""The ``"gsplat"`` backend: gsplat's CUDA rasteriser (the optional extra ``.[gsplat]``).
 
 gsplat follows the same 3DGS rules as :func:`navlab.envs.beogym.render.render_reference`
 (tile-based, so faint pixels just outside a footprint's square may differ); only its
