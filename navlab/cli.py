@@ -26,8 +26,20 @@ CONF = str(Path(__file__).resolve().parent.parent / "conf")
 log = logging.getLogger("navlab")
 
 
+class JobFailed(Exception):
+    """A multirun job's bad-input error, as one line; Hydra lists it and runs the other jobs."""
+
+
+def _in_multirun() -> bool:
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
+
+
 def _reports_errors(app: Callable[[DictConfig], None]) -> Callable[[DictConfig], None]:
-    """Turns a bad-input error into one line on stderr and exit status 2.
+    """Turns a bad-input error into one line on stderr and exit status 2; in a multirun, into
+    the job's failure (:class:`JobFailed`), so that the other jobs still run.
 
     Set ``NAVLAB_TRACEBACK=1`` to see the whole traceback instead.
     """
@@ -49,6 +61,10 @@ def _reports_errors(app: Callable[[DictConfig], None]) -> Callable[[DictConfig],
                 raise
             message = err.args[0] if isinstance(err, KeyError) and err.args else err
             line = "; ".join(part.strip() for part in str(message).splitlines() if part.strip())
+            if _in_multirun():
+                # Hydra records an Exception as this job's failure, runs the other jobs, then
+                # exits non-zero; SystemExit would end the whole sweep here.
+                raise JobFailed(line) from None
             print(f"{Path(sys.argv[0]).name}: error: {line}", file=sys.stderr)
             sys.exit(2)
 

@@ -41,3 +41,20 @@ def test_unknown_game_is_one_line(tmp_path):
     assert out.returncode == 2
     errors = [ln for ln in out.stderr.splitlines() if "error:" in ln]
     assert len(errors) == 1 and "NoSuchGame" in errors[0] and "Traceback" not in out.stderr
+
+
+def test_a_failing_multirun_job_does_not_stop_the_others(tmp_path):
+    # job 0 fails on bad input (still_s 2 >= seconds 1), job 1 still runs; the sweep exits non-zero
+    out = run_cli(
+        "navlab-data",
+        "-m",
+        "data=campus_synthetic",
+        "data.seconds=1.0,3.0",
+        "data.formats=[ros1]",
+        f"data.out={tmp_path}/bags_${{data.seconds}}",
+        f"hydra.sweep.dir={tmp_path / 'sweep'}",
+    )
+    assert out.returncode == 1
+    assert "need 0 <= still_s < seconds" in out.stderr
+    assert not (tmp_path / "bags_1.0").exists()
+    assert (tmp_path / "bags_3.0" / "session.bag").is_file()
