@@ -16,8 +16,20 @@ task_name: pretrain
 encoder:
   in_channels: ${data.channels}
 seed: 0
+# Run tags: what a sweep's figure groups its runs by (navlab-figure figure=curves, group_by
+# tags.method) and what the dashboards show: logger=wandb groups a sweep's runs by tags.figure
+# (task_name when null) and tags each run figure:<..> method:<..> task:<..> seed:<..> (the
+# non-null ones); logger=tensorboard names the run <figure>-<method>-<task>-s<seed>.
+# Set them per sweep: navlab-rl -m tags.figure=fig3_3 tags.method=vep tags.task=Phoenix seed=0,1
+tags:
+  figure: null   # the thesis figure or table the run belongs to, e.g. fig3_3
+  method: null   # the method compared, e.g. vep, tcn, e2e
+  task: null     # the game or city, e.g. Phoenix, manhattan
+  seed: ${seed}
 # null: a new run; true: continue the newest run of this task_name that has a last checkpoint;
-# a path: continue that run directory.
+# a path: continue that run directory; auto: this run directory (hydra.run.dir / a sweep job's
+# dir) is skipped if it holds this run finished, continued if it has a checkpoint, else started
+# (re-running a sweep).
 resume: null
 
 paths:

@@ -24,8 +24,19 @@ encoder:
   arch:
     in_channels: ${env.channels}
 seed: 0
+# Run tags: what a sweep's figure groups its runs by (navlab-figure figure=curves, group_by
+# tags.method); recorded in config.yaml and manifest.json. (navlab-rl writes metrics.csv only;
+# navlab-pretrain's logger=wandb|tensorboard also carry them to the dashboards.)
+# Set them per sweep: navlab-rl -m tags.figure=fig3_3 tags.method=vep tags.task=Phoenix seed=0,1
+tags:
+  figure: null   # the thesis figure or table the run belongs to, e.g. fig3_3
+  method: null   # the method compared, e.g. vep, tcn, e2e
+  task: null     # the game or city, e.g. Phoenix, manhattan
+  seed: ${seed}
 # false: a new run; true: continue the newest run of this task_name that has a checkpoint; a
-# path: continue that run directory. Repeat the run's own settings (they are checked). With
+# path: continue that run directory; auto: this run directory (hydra.run.dir / a sweep job's
+# dir) is skipped if it holds this run finished, continued if it has a checkpoint, else started
+# (re-running a sweep). Repeat the run's own settings (they are checked). With
 # ppo.restart_games_at_checkpoint (the default) it ends as the uninterrupted run would have.
 resume: false
 # Torch threads. One: a batch of num_envs frames gains little from more, and spare torch threads

@@ -87,17 +87,24 @@ def _setup(threads: int | None) -> None:
     )
 
 
-def _run_dir(cfg: DictConfig, checkpoint: Path) -> tuple[Path, bool]:
+def _run_dir(cfg: DictConfig, checkpoint: Path) -> tuple[Path, bool] | None:
     """Returns (run directory, whether it resumes); a resumed run goes on in its own directory.
+    None with ``resume=auto`` when the run directory holds this very run, finished (a re-run
+    sweep skips its completed jobs).
 
     Args:
         cfg: the app's config; ``paths.output_dir`` becomes the resumed run's directory.
         checkpoint: the task's last checkpoint, relative to a run directory.
     """
     from navlab.tracking import find_resume_dir
+    from navlab.tracking.runs import AUTO, finished_run
 
     run_dir = Path(cfg.paths.output_dir)
-    resume_dir = find_resume_dir(cfg.resume, run_dir.parent, checkpoint)
+    if cfg.resume == AUTO and finished_run(run_dir, OmegaConf.to_container(cfg, resolve=True)):
+        log.info("%s: finished with these settings; nothing to do", run_dir)
+        print(f"finished already: {run_dir}")
+        return None
+    resume_dir = find_resume_dir(cfg.resume, run_dir.parent, checkpoint, run_dir)
     if resume_dir is not None:
         OmegaConf.update(cfg, "paths.output_dir", str(resume_dir))
         log.info("resuming %s", resume_dir)
@@ -206,7 +213,9 @@ def pretrain(cfg: DictConfig) -> None:
     from navlab.tracking.runs import LAST_CHECKPOINT
 
     _setup(cfg.threads)
-    run_dir, resume = _run_dir(cfg, LAST_CHECKPOINT)
+    if (placed := _run_dir(cfg, LAST_CHECKPOINT)) is None:
+        return
+    run_dir, resume = placed
     L.seed_everything(cfg.seed, workers=True)
     if cfg.objective.name == "mdn_rnn":
         _pretrain_memory(cfg, run_dir, resume)
@@ -862,8 +871,10 @@ def rl(cfg: DictConfig) -> None:
     _setup(cfg.threads)
     # TorchRL logs each storage allocation at INFO, in colour, between the progress lines.
     logging.getLogger("torchrl").setLevel(logging.WARNING)
-    run_dir, resume = _run_dir(cfg, LAST_CHECKPOINT)
     OmegaConf.update(cfg, "encoder.mode", mode, force_add=True)
+    if (placed := _run_dir(cfg, LAST_CHECKPOINT)) is None:
+        return
+    run_dir, resume = placed
     config = OmegaConf.to_container(cfg, resolve=True)
     if resume:
         saved = run_dir / "config.yaml"

@@ -228,3 +228,28 @@ def test_every_experiment_preset_runs_a_few_steps(preset, tmp_path):
     out = pretrain(tmp_path, tmp_path / "run", f"experiment={preset}", "trainer.max_steps=3")
     assert out.returncode == 0, out.stderr[-2000:]
     assert (tmp_path / "run" / "encoder.pt").is_file()
+
+
+def test_resume_auto_skips_a_finished_run_and_refuses_other_settings(data_dir, tmp_path):
+    # A re-run sweep job (resume=auto) finds its own finished run: nothing is redone.
+    run = tmp_path / "run"
+    args = ("objective=random", "probe.enabled=false", "resume=auto")
+    out = pretrain(data_dir, run, *args)
+    assert out.returncode == 0, out.stderr[-2000:]
+    written = (run / "encoder.pt").stat().st_mtime_ns
+    out = pretrain(data_dir, run, *args)
+    assert out.returncode == 0 and f"finished already: {run}" in out.stdout
+    assert (run / "encoder.pt").stat().st_mtime_ns == written
+    out = pretrain(data_dir, run, *args, "seed=5")
+    _one_line_error(out, str(run), "finished run with other settings", "seed: 0 -> 5")
+
+
+def test_resume_auto_continues_an_unfinished_run_in_its_own_directory(data_dir, tmp_path):
+    from navlab.tracking import find_resume_dir
+
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    assert find_resume_dir("auto", tmp_path, run_dir=run) is None  # nothing to continue: new
+    (run / "checkpoints" / "last.ckpt").write_bytes(b"")
+    assert find_resume_dir("auto", tmp_path, run_dir=run) == run
+    assert find_resume_dir("auto", tmp_path, run_dir=tmp_path / "other") is None

@@ -126,8 +126,7 @@ def test_e2e_updates_train_the_encoder_and_its_checkpoint_evaluates(tmp_path):
 
 def test_navlab_rl_e2e_runs_end_to_end(tmp_path):
     run = tmp_path / "run"
-    out = run_cli(
-        "navlab-rl",
+    overrides = (
         "encoder=e2e",
         "encoder.arch.embedding_dim=16",
         f"hydra.run.dir={run}",
@@ -142,6 +141,7 @@ def test_navlab_rl_e2e_runs_end_to_end(tmp_path):
         "ppo.eval_episodes=2",
         "ppo.eval_max_steps=60",
     )
+    out = run_cli("navlab-rl", *overrides)
     assert out.returncode == 0, out.stderr[-2000:]
     with open(run / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
@@ -155,6 +155,11 @@ def test_navlab_rl_e2e_runs_end_to_end(tmp_path):
     manifest = json.loads((run / "manifest.json").read_text())
     assert manifest["inputs"] == {}
     assert manifest["config"]["encoder"]["mode"] == "e2e"
+    # re-run as a sweep job (resume=auto): the finished run is found and nothing is redone
+    written = (run / "metrics.csv").stat().st_mtime_ns
+    again = run_cli("navlab-rl", *overrides, "resume=auto")
+    assert again.returncode == 0 and f"finished already: {run}" in again.stdout, again.stderr
+    assert (run / "metrics.csv").stat().st_mtime_ns == written
 
 
 def test_navlab_rl_reaches_a_gymnasium_pixel_env(tmp_path):

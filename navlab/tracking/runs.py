@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -9,18 +10,25 @@ from typing import Any
 LAST_CHECKPOINT = Path("checkpoints") / "last.ckpt"  # navlab-pretrain's (Lightning's)
 # Keys that may differ between a run and the command resuming it.
 RESUME_KEYS = ("resume", "paths.output_dir")
+AUTO = "auto"  # resume=auto: continue this command's own run directory if it has a checkpoint
 
 
 def find_resume_dir(
-    resume: bool | str | None, task_root: str | Path, checkpoint: Path = LAST_CHECKPOINT
+    resume: bool | str | None,
+    task_root: str | Path,
+    checkpoint: Path = LAST_CHECKPOINT,
+    run_dir: str | Path | None = None,
 ) -> Path | None:
     """Returns the run directory to continue, or None for a new run.
 
     Args:
         resume: null/false for a new run; true for the newest run under ``task_root`` that has
-            ``checkpoint``; otherwise the path of a run directory.
+            ``checkpoint``; ``"auto"`` for ``run_dir`` itself when it has ``checkpoint`` (a new
+            run there otherwise: what a re-run sweep job wants); otherwise the path of a run
+            directory.
         task_root: the directory holding this task's runs (``outputs/<task_name>``).
         checkpoint: the task's last checkpoint, relative to a run directory.
+        run_dir: this command's own run directory (``resume="auto"``).
 
     Returns:
         The run directory, which holds ``checkpoint``.
@@ -30,6 +38,10 @@ def find_resume_dir(
     """
     if resume is None or resume is False:
         return None
+    if resume == AUTO:
+        if run_dir is None:
+            raise ValueError("resume=auto: needs the command's own run directory")
+        return Path(run_dir) if (Path(run_dir) / checkpoint).is_file() else None
     if resume is True:
         runs = sorted(p.parent.parent for p in Path(task_root).glob(f"*/{checkpoint}"))
         if not runs:
@@ -39,6 +51,25 @@ def find_resume_dir(
     if not (run / checkpoint).is_file():
         raise FileNotFoundError(f"resume={resume}: expected a run directory with {checkpoint}")
     return run
+
+
+def finished_run(run_dir: str | Path, config: Mapping[str, Any]) -> bool:
+    """Whether ``run_dir`` holds a finished run (its ``manifest.json``) of ``config``.
+
+    Raises:
+        FileExistsError: it finished with other settings (the message lists them).
+    """
+    manifest = Path(run_dir) / "manifest.json"
+    if not manifest.is_file():
+        return False
+    done = json.loads(manifest.read_text()).get("config", {})
+    changes = config_changes(done, config)
+    if changes:
+        raise FileExistsError(
+            f"{run_dir} holds a finished run with other settings: {'; '.join(changes)}; "
+            "write elsewhere (hydra.run.dir=... or hydra.sweep.dir=...)"
+        )
+    return True
 
 
 def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:
