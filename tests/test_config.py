@@ -131,6 +131,28 @@ def test_run_and_sweep_dirs_follow_the_layout():
     assert hydra_cfg["sweep"]["subdir"] == "${hydra.job.num}_${hydra.job.override_dirname}"
 
 
+@pytest.mark.parametrize("root", ["rl", "pretrain"])
+def test_cluster_and_local_launchers_compose_from_overrides(root):
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    GlobalHydra.instance().clear()
+    slurm = [
+        "hydra/launcher=submitit_slurm",
+        "hydra.launcher.partition=gpu",
+        "hydra.launcher.gpus_per_node=4",
+        "hydra.launcher.timeout_min=720",
+        "hydra.launcher.nodes=2",
+    ]
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        launcher = compose(root, overrides=slurm, return_hydra_config=True).hydra.launcher
+        local = compose(root, ["hydra/launcher=joblib"], return_hydra_config=True).hydra.launcher
+    assert launcher._target_.endswith("submitit_launcher.SlurmLauncher")
+    assert (launcher.partition, launcher.gpus_per_node, launcher.timeout_min) == ("gpu", 4, 720)
+    assert launcher.nodes == 2
+    assert local._target_.endswith("joblib_launcher.JoblibLauncher") and local.n_jobs == -1
+
+
 def test_unknown_option_is_rejected(compose_cfg):
     with pytest.raises(ConfigCompositionException, match="objective"):
         compose_cfg("pretrain", ["objective=no_such_objective"])
