@@ -20,7 +20,7 @@ seed: 0
 # tags.method) and what the dashboards show: logger=wandb groups a sweep's runs by tags.figure
 # (task_name when null) and tags each run figure:<..> method:<..> task:<..> seed:<..> (the
 # non-null ones); logger=tensorboard names the run <figure>-<method>-<task>-s<seed>.
-# Set them per sweep: navlab-rl -m tags.figure=fig3_3 tags.method=vep tags.task=Phoenix seed=0,1
+# Set them per sweep: navlab-pretrain -m tags.figure=fig3_2 tags.method=vep objective=vep seed=0,1
 tags:
   figure: null   # the thesis figure or table the run belongs to, e.g. fig3_3
   method: null   # the method compared, e.g. vep, tcn, e2e

@@ -1,9 +1,10 @@
+# Event files under <run_dir>/tensorboard/<figure>-<method>-<task>-s<seed> (the set tags; an
+# untagged run: <task_name>-s<seed>), so `tensorboard --logdir outputs/...` names runs by them.
 defaults:
   - csv
   - _self_
 tensorboard:
-  _target_: lightning.pytorch.loggers.TensorBoardLogger
+  _target_: navlab.tracking.wandb.tensorboard_logger
   save_dir: ${paths.output_dir}
-  name: tensorboard
-  version: ""
-  default_hp_metric: false
+  tags: ${tags}
+  task_name: ${task_name}

@@ -1,31 +1,109 @@
-"""Weights & Biases that never blocks on the network."""
+"""Weights & Biases that never blocks on the network, and the run tags the dashboards show.
+
+A run's ``tags`` config node (conf/rl.yaml, conf/pretrain.yaml) holds ``figure``, ``method``,
+``task`` (the game or city) and ``seed``; W&B gets them as its group and ``key:value`` tags,
+TensorBoard as the run's name.
+"""
 
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
-from lightning.pytorch.loggers import WandbLogger
+from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
 
 MODES = ("auto", "online", "offline")
+NAME_KEYS = ("figure", "method", "task")  # the run name's parts, in order, before the seed
+
+
+def run_tags(tags: Mapping[str, Any] | None) -> list[str]:
+    """The ``key:value`` strings of the tags that are set, e.g. ``["method:vep", "seed:0"]``."""
+    return [f"{key}:{value}" for key, value in (tags or {}).items() if value is not None]
+
+
+def run_name(tags: Mapping[str, Any] | None, task_name: str) -> str:
+    """A run's name from its tags, e.g. ``fig3_3-vep-Phoenix-s0``.
+
+    Args:
+        tags: the run's tags (``figure``, ``method``, ``task``, ``seed``; None: unset).
+        task_name: the name's stem when figure, method and task are all unset (``pretrain-s0``).
+
+    Returns:
+        The set ones of figure, method and task, then ``s<seed>``, joined by ``-``.
+    """
+    tags = tags or {}
+    parts = [str(tags[k]) for k in NAME_KEYS if tags.get(k) is not None] or [task_name]
+    if tags.get("seed") is not None:
+        parts.append(f"s{tags['seed']}")
+    return "-".join(parts)
 
 
 def wandb_logger(
-    *, project: str, save_dir: str | Path, name: str | None = None, mode: str = "auto"
+    *,
+    project: str,
+    save_dir: str | Path,
+    name: str | None = None,
+    mode: str = "auto",
+    tags: Mapping[str, Any] | None = None,
+    task_name: str = "run",
 ) -> WandbLogger:
     """Builds a W&B logger writing under ``save_dir/wandb``.
+
+    The runs of one sweep share the group ``tags.figure`` (``task_name`` when unset), so the
+    W&B UI can group and filter them into the figure.
 
     Args:
         project: W&B project name.
         save_dir: the run directory.
-        name: display name of the run.
+        name: display name of the run; None: :func:`run_name` of the tags.
         mode: ``auto`` is online only when ``WANDB_API_KEY`` is set, else offline (sync later with
             ``wandb sync``); ``online`` and ``offline`` force a mode.
+        tags: the run's tags; the set ones become W&B tags (:func:`run_tags`).
+        task_name: the app's task name, the group of untagged runs.
+
+    Returns:
+        The Lightning logger (``wandb.init`` gets ``group`` and ``tags`` when it first logs).
+    """
+    if mode not in MODES:
+        raise ValueError(f"logger.wandb.mode: expected one of {MODES}, got {mode!r}")
+    import wandb
+
+    # The jobs of a Hydra multirun share this process, and WandbLogger would attach this job
+    # to the run the previous job left open.
+    if wandb.run is not None:
+        wandb.finish()
+    offline = mode == "offline" or (mode == "auto" and not os.environ.get("WANDB_API_KEY"))
+    figure = (tags or {}).get("figure")
+    return WandbLogger(
+        project=project,
+        save_dir=str(save_dir),
+        name=name or run_name(tags, task_name),
+        offline=offline,
+        group=task_name if figure is None else str(figure),
+        tags=run_tags(tags),
+    )
+
+
+def tensorboard_logger(
+    *, save_dir: str | Path, tags: Mapping[str, Any] | None = None, task_name: str = "run"
+) -> TensorBoardLogger:
+    """Builds a TensorBoard logger writing under ``save_dir/tensorboard/<run name>``.
+
+    TensorBoard shows the run as its :func:`run_name` (e.g. ``fig3_3-vep-Phoenix-s0``).
+
+    Args:
+        save_dir: the run directory.
+        tags: the run's tags.
+        task_name: the name's stem of an untagged run.
 
     Returns:
         The Lightning logger.
     """
-    if mode not in MODES:
-        raise ValueError(f"logger.wandb.mode: expected one of {MODES}, got {mode!r}")
-    offline = mode == "offline" or (mode == "auto" and not os.environ.get("WANDB_API_KEY"))
-    return WandbLogger(project=project, save_dir=str(save_dir), name=name, offline=offline)
+    return TensorBoardLogger(
+        save_dir=str(save_dir),
+        name="tensorboard",
+        version=run_name(tags, task_name),
+        default_hp_metric=False,
+    )
