@@ -125,7 +125,10 @@ def _override(item: Any) -> str:
 
 def stage_commands(sweep: dict[str, Any], extra: list[str] = ()) -> list[StageCommand]:
     """The command of every stage, in the file's order, with ``extra`` arguments appended to
-    each (launcher settings)."""
+    each navlab command (launcher settings). A command of another program (``python``, for a
+    benchmark) runs in the bin directory of this interpreter with its overrides as arguments,
+    without Hydra's.
+    """
     out, bin_dir = Path(sweep["out"]), Path(sys.executable).parent
     scale = sweep["scales"][sweep["scale"]] or {}
     commands = []
@@ -139,6 +142,9 @@ def stage_commands(sweep: dict[str, Any], extra: list[str] = ()) -> list[StageCo
             argv += [f"{key}={_values(values)}" for key, values in params.items()]
         argv += [_override(o) for o in spec.get("overrides") or []]
         argv += [_override(o) for o in scale.get(name) or []]
+        if not spec["command"].startswith("navlab-"):  # e.g. python -m benchmarks.run NAME
+            commands.append(StageCommand(name, argv, out / name))
+            continue
         if params:
             argv += [f"hydra.sweep.dir={out / name}", f"hydra.sweep.subdir={spec['subdir']}"]
         else:

@@ -39,6 +39,12 @@ def test_every_stage_of_every_scale_composes(compose_cfg, name):
         sweep = load_sweep(name, [f"scale={scale}"])
         for command in stage_commands(sweep):
             spec = sweep["stages"][command.name]
+            if spec["command"] == "python":  # a benchmark: python -m benchmarks.run NAME
+                from benchmarks.run import BENCHMARKS
+
+                assert command.argv[1:3] == ["-m", "benchmarks.run"]
+                assert set(command.argv[3:]) <= set(BENCHMARKS), command.argv
+                continue
             root = ROOTS[spec["command"]]
             overrides = _first_job(command.argv, spec.get("params") or {})
             cfg = compose_cfg(root, overrides)
