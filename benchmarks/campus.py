@@ -10,7 +10,7 @@ images ``cv2.imwrite`` (JPEG encode + write) of each BGR array, for compressed o
 ``cv2.imdecode`` + ``cv2.imwrite``. Ingest keeps a CompressedImage's JPEG bytes as they are, so
 on compressed bags it has no decode/encode to do and may beat the reference. The issue asks
 ingest to stay within 2x of the reference. Each bag also costs ingest a fixed start-up (rosbags
-compiling the message types' deserialisers, ~0.1 s here), which the two raw lengths separate
+parsing the message definitions, ~20 ms here, once per bag), which the two raw lengths separate
 from the per-message cost. Ingest encodes on :data:`WORKERS` threads while it reads the bag
 (its default); the single-threaded ingest is timed too. OpenCV's own JPEG encode is one thread.
 
@@ -38,7 +38,7 @@ CAMERAS = 3
 WIDTH, HEIGHT = 640, 480
 SECONDS = 2.0  # 90 images: ~14 s to render per bag, ~1-2 s to ingest
 STILL_S = 1.0
-REPEATS = 3
+REPEATS = 5
 JPEG_QUALITY = 95  # ingest's default
 TARGET_RATIO = 2.0
 WORKERS = 2  # ingest's default encoder threads

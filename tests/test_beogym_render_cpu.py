@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from navlab.envs.beogym import Gaussians, render, render_reference
-from navlab.envs.beogym.render_cpu import prepare, prepared, render_cpu, render_cpu_stats
+from navlab.envs.beogym.render import MIN_ALPHA
+from navlab.envs.beogym.render_cpu import _exp, prepare, prepared, render_cpu, render_cpu_stats
 
 K = np.array([[30.0, 0.0, 20.0], [0.0, 28.0, 15.0], [0.0, 0.0, 1.0]])
 W, H = 40, 30  # three tile columns, the last one partial
@@ -37,7 +38,7 @@ def _view(yaw, pitch, campos):
 
 
 def _psnr(a, b):
-    return 10 * np.log10(1.0 / np.mean((a.astype(np.float64) - b) ** 2))
+    return 10 * np.log10(1.0 / max(np.mean((a.astype(np.float64) - b) ** 2), 1e-30))
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -51,6 +52,7 @@ def test_matches_reference_on_random_scenes(seed, degree):
     out, stats = render_cpu_stats(prepare(g, cell_size=1.5), view, K, W, H, background=bg)
     assert out.shape == (H, W, 3) and out.dtype == np.float32
     assert _psnr(out, ref) >= 40
+    assert stats["total"] == len(g)
     assert stats["in_cells"] < len(g) and stats["projected"] > 50
 
 
@@ -142,3 +144,24 @@ def test_bad_camera_and_cell_size_are_rejected():
         render_cpu(g, np.eye(3), K, W, H)
     with pytest.raises(ValueError, match="cell_size must be > 0"):
         prepare(g, cell_size=0.0)
+
+
+def test_fast_exp_is_close_where_alpha_counts_and_negligible_below():
+    x = np.linspace(-6.0, 0.0, 2001, dtype=np.float32)
+    approx = np.array([_exp(v) for v in x], dtype=np.float64)
+    np.testing.assert_allclose(approx, np.exp(x.astype(np.float64)), rtol=1e-4)
+    # Below the clamp, even an opaque Gaussian stays under the alpha threshold.
+    assert max(_exp(np.float32(v)) for v in (-6.5, -30.0, -1e30)) < MIN_ALPHA
+
+
+@pytest.mark.parametrize("size", [(1, 1), (17, 33)])
+def test_odd_image_sizes_match_the_reference(size):
+    width, height = size
+    g = _random_scene(9, 300, 1)
+    k = np.array([[0.6 * width + 1, 0.0, width / 2], [0.0, 0.6 * width + 1, height / 2], [0, 0, 1]])
+    view = _view(0.05, 0.0, [0.0, 0.0, 0.5])
+    ref = render_reference(g, view, k, width, height, background=(0.3, 0.3, 0.3))
+    out = render_cpu(g, view, k, width, height, background=(0.3, 0.3, 0.3))
+    assert out.shape == (height, width, 3)
+    assert np.abs(out - 0.3).max() > 0.05  # the scene shows, not just the background
+    assert _psnr(out, ref) >= 40

@@ -24,6 +24,7 @@ bags give the same bytes.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
@@ -33,7 +34,7 @@ from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
@@ -74,40 +75,38 @@ def stamp_ns(msg: Any) -> int:
     return int(msg.header.stamp.sec) * 10**9 + int(msg.header.stamp.nanosec)
 
 
-def image_payload(msg: Any) -> bytes | np.ndarray:
-    """What a sensor_msgs Image or CompressedImage becomes before the JPEG encode.
-
-    A CompressedImage's bytes (copied out of the message); a raw Image of rgb8, bgr8, mono8,
-    rgba8 or bgra8 as a BGR (or grey) array owning its memory, honouring the row ``step``.
+def image_payload(msg: Any) -> bytes | RawPixels:
+    """What a sensor_msgs Image or CompressedImage becomes before the JPEG encode: a
+    CompressedImage's bytes, or a raw Image's :class:`RawPixels` (a view into the message,
+    whose buffer nothing reuses, so the encode may run later on another thread).
 
     Raises:
         ValueError: an unknown raw encoding or too few bytes.
     """
     if hasattr(msg, "format"):  # CompressedImage
         return msg.data.tobytes() if isinstance(msg.data, np.ndarray) else bytes(msg.data)
-    image = raw_image(msg)
-    return image if image.base is None else image.copy()  # a view into the message's buffer
+    return raw_pixels(msg)
 
 
-def encode_jpeg(payload: bytes | np.ndarray, quality: int = 95) -> bytes:
+def encode_jpeg(payload: bytes | RawPixels, quality: int = 95) -> bytes:
     """JPEG bytes of an :func:`image_payload`.
 
     Compressed bytes that already hold a JPEG are kept byte for byte; other compressed bytes
-    (PNG, ...) are decoded (alpha dropped) and re-encoded, as are raw arrays.
+    (PNG, ...) are decoded (alpha dropped) and re-encoded, as are raw pixels (made BGR).
 
     Raises:
         ValueError: the compressed bytes cannot be decoded.
     """
-    if isinstance(payload, bytes):
-        if payload[:3] == _JPEG_MAGIC:
-            return payload
+    if isinstance(payload, RawPixels):
+        image = payload.bgr()
+    elif payload[:3] == _JPEG_MAGIC:
+        return payload
+    else:
         image = cv2.imdecode(np.frombuffer(payload, np.uint8), cv2.IMREAD_UNCHANGED)
         if image is None:
             raise ValueError("cannot decode the CompressedImage (neither JPEG nor an image)")
         if image.ndim == 3 and image.shape[2] == 4:
             image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
-    else:
-        image = payload
     ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     if not ok:
         raise ValueError("cv2.imencode failed")
@@ -131,7 +130,7 @@ class _ImageWriter:
         self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="ingest-jpeg")
         self.pending: deque[tuple[Future, str]] = deque()
 
-    def _write(self, payload: bytes | np.ndarray, path: Path) -> None:
+    def _write(self, payload: bytes | RawPixels, path: Path) -> None:
         path.write_bytes(encode_jpeg(payload, self.quality))
 
     def _wait_oldest(self) -> None:
@@ -140,7 +139,7 @@ class _ImageWriter:
         if err is not None:
             raise IngestError(f"{where}: {type(err).__name__}: {err}") from err
 
-    def submit(self, payload: bytes | np.ndarray, path: Path, where: str) -> None:
+    def submit(self, payload: bytes | RawPixels, path: Path, where: str) -> None:
         """Queues one image; ``where`` (bag and topic) names it in errors."""
         while len(self.pending) >= self.limit:
             self._wait_oldest()
@@ -155,8 +154,26 @@ class _ImageWriter:
             self.pool.shutdown(wait=True, cancel_futures=True)
 
 
-def raw_image(msg: Any) -> np.ndarray:
-    """A sensor_msgs Image as (H, W) grey or (H, W, 3) BGR uint8, ready for cv2.imencode."""
+class RawPixels(NamedTuple):
+    """A raw Image's pixels as they lie in the message (a view), and the cv2.cvtColor code that
+    makes them BGR (None: they are BGR or grey already)."""
+
+    pixels: np.ndarray
+    conversion: int | None
+
+    def bgr(self) -> np.ndarray:
+        """(H, W) grey or (H, W, 3) BGR uint8, ready for cv2.imencode."""
+        if self.conversion is not None:
+            return cv2.cvtColor(self.pixels, self.conversion)
+        return self.pixels[..., 0] if self.pixels.shape[2] == 1 else self.pixels
+
+
+def raw_pixels(msg: Any) -> RawPixels:
+    """The pixels of a sensor_msgs Image (honouring the row ``step``) without copying them.
+
+    Raises:
+        ValueError: an unknown encoding, or a step or size that does not fit the image.
+    """
     if msg.encoding not in _ENCODINGS:
         raise ValueError(
             f"unknown image encoding {msg.encoding!r}; expected one of {sorted(_ENCODINGS)}"
@@ -170,9 +187,12 @@ def raw_image(msg: Any) -> np.ndarray:
             f"got step {step} and {data.size} bytes"
         )
     image = data[: h * step].reshape(h, step)[:, : w * channels].reshape(h, w, channels)
-    if conversion is not None:
-        return cv2.cvtColor(image, conversion)
-    return image[..., 0] if channels == 1 else image
+    return RawPixels(image, conversion)
+
+
+def raw_image(msg: Any) -> np.ndarray:
+    """A sensor_msgs Image as (H, W) grey or (H, W, 3) BGR uint8, ready for cv2.imencode."""
+    return raw_pixels(msg).bgr()
 
 
 def cloud_to_array(msg: Any) -> np.ndarray:
@@ -301,16 +321,12 @@ def _open_reader(bag: Path) -> AnyReader:
     return reader
 
 
-def _topics(bags: Sequence[Path]) -> dict[Path, dict[str, tuple[str, int]]]:
+def _topics(readers: Mapping[Path, AnyReader]) -> dict[Path, dict[str, tuple[str, int]]]:
     """{bag: {topic: (msgtype, count)}}, from the bags' indexes."""
-    out = {}
-    for bag in bags:
-        reader = _open_reader(bag)
-        try:
-            out[bag] = {t: (i.msgtype or "?", i.msgcount) for t, i in reader.topics.items()}
-        finally:
-            reader.close()
-    return out
+    return {
+        bag: {t: (i.msgtype or "?", i.msgcount) for t, i in reader.topics.items()}
+        for bag, reader in readers.items()
+    }
 
 
 def _check_topics(
@@ -422,110 +438,117 @@ def ingest(
     paths = [Path(b) for b in bags]
     if not paths:
         raise IngestError("bags: expected at least one bag")
-    found = _topics(paths)
-    _check_topics(found, wanted)
+    # Each bag is opened once (rosbags parses its message definitions then) and read in turn.
+    with contextlib.ExitStack() as stack:
+        readers: dict[Path, AnyReader] = {}
+        for bag in paths:
+            readers[bag] = _open_reader(bag)
+            stack.callback(readers[bag].close)
+        found = _topics(readers)
+        _check_topics(found, wanted)
 
-    out = Path(out)
-    source = {
-        "bags": [str(p) for p in paths],
-        "cameras": {str(k): v for k, v in cams.items()},
-        "camera_info": {str(k): v for k, v in infos.items()},
-        "lidar": lidar,
-        "odometry": odometry,
-        "extrinsics": ext_json,
-        "jpeg_quality": int(jpeg_quality),
-    }
-    if not _prepare(out, source, overwrite):
-        return out
-    manifest: dict[str, Any] = {
-        "format": FORMAT,
-        "complete": False,
-        "bags": [p.name for p in paths],
-        "cameras": source["cameras"],
-        "source": source,
-    }
-    atomic_write_json(out / MANIFEST, manifest)
+        out = Path(out)
+        source = {
+            "bags": [str(p) for p in paths],
+            "cameras": {str(k): v for k, v in cams.items()},
+            "camera_info": {str(k): v for k, v in infos.items()},
+            "lidar": lidar,
+            "odometry": odometry,
+            "extrinsics": ext_json,
+            "jpeg_quality": int(jpeg_quality),
+        }
+        if not _prepare(out, source, overwrite):
+            return out
+        manifest: dict[str, Any] = {
+            "format": FORMAT,
+            "complete": False,
+            "bags": [p.name for p in paths],
+            "cameras": source["cameras"],
+            "source": source,
+        }
+        atomic_write_json(out / MANIFEST, manifest)
 
-    counts = {"images": dict.fromkeys(cams, 0), "scans": 0}
-    pose_t: list[int] = []
-    pose_T: list[np.ndarray] = []
-    pose_frame: list[str] = []
-    info_json: dict[str, dict[str, Any]] = {}
-    images_dir, scans_dir = out / "images", out / "scans"
+        counts = {"images": dict.fromkeys(cams, 0), "scans": 0}
+        pose_t: list[int] = []
+        pose_T: list[np.ndarray] = []
+        pose_frame: list[str] = []
+        info_json: dict[str, dict[str, Any]] = {}
+        images_dir, scans_dir = out / "images", out / "scans"
 
-    writer = _ImageWriter(workers, jpeg_quality)
-    reading: list[Path] = []  # the bag being read, for the writer's errors
+        writer = _ImageWriter(workers, jpeg_quality)
+        reading: list[Path] = []  # the bag being read, for the writer's errors
 
-    def on_image(cam: int) -> Callable[[Any], None]:
-        def handle(msg: Any) -> None:
-            path = images_dir / f"cam{cam}-{stamp_ns(msg)}.jpg"
-            writer.submit(image_payload(msg), path, f"{reading[-1]}: topic {cams[cam]!r}")
-            counts["images"][cam] += 1
+        def on_image(cam: int) -> Callable[[Any], None]:
+            def handle(msg: Any) -> None:
+                path = images_dir / f"cam{cam}-{stamp_ns(msg)}.jpg"
+                writer.submit(image_payload(msg), path, f"{reading[-1]}: topic {cams[cam]!r}")
+                counts["images"][cam] += 1
 
-        return handle
+            return handle
 
-    def on_info(cam: int) -> Callable[[Any], None]:
-        def handle(msg: Any) -> None:
-            info_json.setdefault(str(cam), _camera_info(msg))
+        def on_info(cam: int) -> Callable[[Any], None]:
+            def handle(msg: Any) -> None:
+                info_json.setdefault(str(cam), _camera_info(msg))
 
-        return handle
+            return handle
 
-    def on_scan(msg: Any) -> None:
-        points = cloud_to_array(msg)
-        with open(scans_dir / f"{stamp_ns(msg)}.npy", "wb") as f:
-            np.save(f, points)
-        counts["scans"] += 1
+        def on_scan(msg: Any) -> None:
+            points = cloud_to_array(msg)
+            with open(scans_dir / f"{stamp_ns(msg)}.npy", "wb") as f:
+                np.save(f, points)
+            counts["scans"] += 1
 
-    def on_pose(msg: Any) -> None:
-        pose_t.append(stamp_ns(msg))
-        pose_T.append(pose_matrix(msg))
-        if not pose_frame:
-            pose_frame.append(getattr(msg, "child_frame_id", "") or "")
+        def on_pose(msg: Any) -> None:
+            pose_t.append(stamp_ns(msg))
+            pose_T.append(pose_matrix(msg))
+            if not pose_frame:
+                pose_frame.append(getattr(msg, "child_frame_id", "") or "")
 
-    handlers: dict[str, Callable[[Any], None]] = {t: on_image(k) for k, t in cams.items()}
-    handlers |= {t: on_info(k) for k, t in infos.items()}
-    handlers[lidar] = on_scan
-    handlers[odometry] = on_pose
-    total = sum(n for topics in found.values() for t, (_, n) in topics.items() if t in handlers)
-    try:
-        with tqdm(total=total, unit="msg", desc="ingest", disable=not progress) as bar:
-            for bag in paths:
-                reading.append(bag)
-                _stream(bag, handlers, bar)
-    finally:
-        writer.close()
+        handlers: dict[str, Callable[[Any], None]] = {t: on_image(k) for k, t in cams.items()}
+        handlers |= {t: on_info(k) for k, t in infos.items()}
+        handlers[lidar] = on_scan
+        handlers[odometry] = on_pose
+        total = sum(n for topics in found.values() for t, (_, n) in topics.items() if t in handlers)
+        try:
+            with tqdm(total=total, unit="msg", desc="ingest", disable=not progress) as bar:
+                for bag in paths:
+                    reading.append(bag)
+                    _stream(bag, readers[bag], handlers, bar)
+        finally:
+            writer.close()
 
-    missing = sorted(k for k in infos if str(k) not in info_json)
-    if missing:
-        raise IngestError(
-            f"{', '.join(str(p) for p in paths)}: no CameraInfo message for cameras {missing} "
-            f"(topics {[infos[k] for k in missing]})"
+        missing = sorted(k for k in infos if str(k) not in info_json)
+        if missing:
+            raise IngestError(
+                f"{', '.join(str(p) for p in paths)}: no CameraInfo message for cameras {missing} "
+                f"(topics {[infos[k] for k in missing]})"
+            )
+        order = np.argsort(np.array(pose_t, dtype=np.int64), kind="stable")
+        _write_npz(
+            out / "poses.npz",
+            {
+                "t_ns": np.array(pose_t, dtype=np.int64)[order],
+                "T": np.array(pose_T, dtype=np.float64).reshape(-1, 4, 4)[order],
+            },
         )
-    order = np.argsort(np.array(pose_t, dtype=np.int64), kind="stable")
-    _write_npz(
-        out / "poses.npz",
-        {
-            "t_ns": np.array(pose_t, dtype=np.int64)[order],
-            "T": np.array(pose_T, dtype=np.float64).reshape(-1, 4, 4)[order],
-        },
-    )
-    atomic_write_json(out / "camera_info.json", dict(sorted(info_json.items())))
-    atomic_write_json(out / "extrinsics.json", ext_json)
-    os.sync()  # the unsynced images and scans reach the disk before the session says complete
-    manifest["counts"] = {
-        "images": {str(k): v for k, v in counts["images"].items()},
-        "scans": counts["scans"],
-        "poses": len(pose_t),
-    }
-    manifest["pose_frame"] = pose_frame[0] if pose_frame else ""
-    manifest["complete"] = True
-    atomic_write_json(out / MANIFEST, manifest)
-    return out
+        atomic_write_json(out / "camera_info.json", dict(sorted(info_json.items())))
+        atomic_write_json(out / "extrinsics.json", ext_json)
+        os.sync()  # the unsynced images and scans reach the disk before the session says complete
+        manifest["counts"] = {
+            "images": {str(k): v for k, v in counts["images"].items()},
+            "scans": counts["scans"],
+            "poses": len(pose_t),
+        }
+        manifest["pose_frame"] = pose_frame[0] if pose_frame else ""
+        manifest["complete"] = True
+        atomic_write_json(out / MANIFEST, manifest)
+        return out
 
 
-def _stream(bag: Path, handlers: Mapping[str, Callable[[Any], None]], bar: tqdm) -> None:
+def _stream(
+    bag: Path, reader: AnyReader, handlers: Mapping[str, Callable[[Any], None]], bar: tqdm
+) -> None:
     """Feeds one bag's messages on the handled topics to their handlers."""
-    reader = _open_reader(bag)
     try:
         conns = [c for c in reader.connections if c.topic in handlers]
         for conn, _, raw in reader.messages(connections=conns):
@@ -542,5 +565,3 @@ def _stream(bag: Path, handlers: Mapping[str, Callable[[Any], None]], bar: tqdm)
         raise
     except Exception as err:  # the reader failed: a truncated or corrupt bag
         raise IngestError(f"{bag}: cannot read the bag ({type(err).__name__}: {err})") from err
-    finally:
-        reader.close()

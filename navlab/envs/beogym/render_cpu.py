@@ -2,18 +2,24 @@
 
 It follows the rules of :func:`~navlab.envs.beogym.render.render_reference` (projection with the
 frustum-clamped Jacobian, +0.3 blur, footprint square of half-width ceil(3 sqrt(lambda_max)),
-alpha, skip and stop thresholds, background times the remaining transmittance), projecting in
-float64 and compositing in float32, so the two agree up to float32 rounding. Per view, on the
-calling thread:
+alpha, skip and stop thresholds, background times the remaining transmittance). Depths and the
+culling tests are float64; 2D covariances, footprints and compositing are float32, and alpha's
+exp is a polynomial within 6e-5 relative, so the two agree to ~100 dB PSNR rather than bit for
+bit. Per view, on the calling thread:
 
 1. cull whole grid cells whose box, grown by its Gaussians' 3-sigma extent, cannot put a footprint
    square on the image (a bound that never culls a Gaussian the reference would draw);
-2. project the Gaussians of the remaining cells, dropping those whose square misses the image;
-3. sort them front to back: an LSD radix sort of the float32 depth bits, then runs of equal keys
+2. walk depth slabs (:data:`SLAB_EDGES`) front to back; a slab skips the cells whose pixel rect
+   has stopped already (a summed-area table of the stopped pixels answers in O(1));
+3. project the slab's Gaussians in chunks of :data:`_CHUNK`, with branch-free loops that
+   vectorise (the prepared arrays are laid out one row per field for that): the depth and
+   frustum tests, then the footprints; those whose rect meets live pixels get their SH colour;
+4. sort them front to back: an LSD radix sort of the float32 depth bits, then runs of equal keys
    by float64 depth and scene index, the order of the reference's stable argsort;
-4. bin them into 16 x 16 pixel tiles in that order, so every tile's list is sorted already;
-5. composite each tile front to back, a Gaussian only over the pixels of its square, and leave the
-   tile once all its pixels have stopped.
+5. bin them into 16 x 16 pixel tiles in that order, so every tile's list is sorted already;
+6. composite each tile front to back a tile row (16 pixels, one vector) at a time, pixels
+   outside the Gaussian's rect taking alpha 0; skip rows, and leave tiles, whose pixels have all
+   stopped.
 """
 
 from __future__ import annotations
@@ -46,6 +52,11 @@ TILE = 16
 # Pixels that bound ceil(3 sqrt(lambda + 0.3)) - 3 sqrt(lambda): 3 sqrt(0.3) + 1 for the ceil,
 # plus slack for rounding.
 _BLUR_MARGIN_PX = 3.0 * math.sqrt(COV2D_BLUR) + 1.05
+_CHUNK = 64  # Gaussians projected at once
+# Fields of a chunk being projected: camera x, y, z, then u, v, qa, qb, qc (in the order of
+# params) and the rect.
+_X, _Y, _Z, _U, _V, _QA, _QB, _QC, _I0, _I1, _J0, _J1 = range(12)
+_N_FIELDS = 12
 _RADIX_BITS = 11
 _RADIX_MASK = (1 << _RADIX_BITS) - 1
 
@@ -54,7 +65,7 @@ _F_ONE = np.float32(1.0)
 _F_MAX_ALPHA = np.float32(MAX_ALPHA)
 _F_MIN_ALPHA = np.float32(MIN_ALPHA)
 _F_MIN_T = np.float32(MIN_TRANSMITTANCE)
-_F_SPAN_SLACK = np.float32(0.01)  # pixels: float32 rounding of a row's span
+_F_SIXTH, _F_24TH, _F_120TH = np.float32(1 / 6), np.float32(1 / 24), np.float32(1 / 120)
 # Depth slabs (metres) composited in turn, so that Gaussians and whole cells behind pixels that
 # have stopped are never projected.
 SLAB_EDGES = (NEAR_PLANE, 3.0, 6.0, 12.0, 24.0, 48.0, 96.0, math.inf)
@@ -67,9 +78,10 @@ class PreparedScene:
 
     Attributes:
         sh_degree: SH degree of ``sh``.
-        points: [N, 4] float32 (x, y, z, 3 sigma_max) in cell order.
-        covs: [N, 6] float32 world covariances (xx, xy, xz, yy, yz, zz).
+        points: [4, N] float32 rows x, y, z and 3 sigma_max, the Gaussians in cell order.
+        covs: [6, N] float32 world covariances, rows xx, xy, xz, yy, yz, zz.
         opacities: [N] float32.
+        floors: [N] float32 power below which alpha < 1/255: log(1/255 / opacity), less 1e-4.
         sh: [N, K, 3] float32 SH coefficients.
         index: [N] int64 index of each point in the Gaussians it was prepared from.
         cell_lo: [C, 3] float32 lower corner of each cell's means.
@@ -83,6 +95,7 @@ class PreparedScene:
     points: np.ndarray
     covs: np.ndarray
     opacities: np.ndarray
+    floors: np.ndarray
     sh: np.ndarray
     index: np.ndarray
     cell_lo: np.ndarray
@@ -91,7 +104,7 @@ class PreparedScene:
     cell_start: np.ndarray
 
     def __len__(self) -> int:
-        return len(self.points)
+        return self.points.shape[1]
 
 
 def prepare(gaussians: Gaussians, cell_size: float = CELL_SIZE) -> PreparedScene:
@@ -128,15 +141,17 @@ def prepare(gaussians: Gaussians, cell_size: float = CELL_SIZE) -> PreparedScene
     ext = 3.0 * g.scales[order].max(axis=1, initial=0.0)
     pts = np.concatenate([means[order], ext[:, None]], axis=1).astype(np.float32)
     empty = np.zeros((0, 3), np.float32)
+    opacities = np.ascontiguousarray(g.opacities[order])
 
     def cells(reduce, values):
         return np.ascontiguousarray(reduce.reduceat(values, starts, axis=0)) if n else empty
 
     prepared = PreparedScene(
         sh_degree=g.sh_degree,
-        points=np.ascontiguousarray(pts),
-        covs=np.ascontiguousarray(cov[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]], np.float32),
-        opacities=np.ascontiguousarray(g.opacities[order]),
+        points=np.ascontiguousarray(pts.T),
+        covs=np.ascontiguousarray(cov[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]].T, np.float32),
+        opacities=opacities,
+        floors=(np.log(MIN_ALPHA) - np.log(np.maximum(opacities, 1e-30)) - 1e-4).astype(np.float32),
         sh=np.ascontiguousarray(g.sh[order]),
         index=order.astype(np.int64),
         cell_lo=cells(np.minimum, pts[:, :3]),
@@ -230,13 +245,14 @@ def render_cpu_stats(
         scene.points,
         scene.covs,
         scene.opacities,
+        scene.floors,
         scene.sh,
         scene.sh_degree,
-        scene.index,
         scene.cell_lo,
         scene.cell_hi,
         scene.cell_ext,
         scene.cell_start,
+        scene.index,
         np.ascontiguousarray(viewmat),
         np.ascontiguousarray(K),
         int(width),
@@ -248,9 +264,10 @@ def render_cpu_stats(
 
 
 @njit(cache=True, nogil=True)
-def _frustum(viewmat, K, width, height):
+def _frustum(view, K, width, height):
     """Camera-space side planes (rows: left, right, top, bottom) ``n . p >= -gc * ext`` that every
-    Gaussian the reference draws satisfies, and ``gc``, which bounds the Jacobian's norm times z.
+    Gaussian the reference draws satisfies, ``gc``, which bounds the Jacobian's norm times z, and
+    the clamp of x/z, y/z (-left, right, -top, bottom) of the reference's Jacobian.
     """
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     tan_x, tan_y = 0.5 * width / fx, 0.5 * height / fy
@@ -259,205 +276,250 @@ def _frustum(viewmat, K, width, height):
     mx, my = max(lx, hx), max(ly, hy)
     gc = math.sqrt(fx * fx * (1.0 + mx * mx) + fy * fy * (1.0 + my * my))
     m = _BLUR_MARGIN_PX
-    planes = np.array(
-        [
-            [fx, 0.0, cx - 0.5 + m],
-            [-fx, 0.0, width - 0.5 + m - cx],
-            [0.0, fy, cy - 0.5 + m],
-            [0.0, -fy, height - 0.5 + m - cy],
-        ]
-    )
+    planes = np.zeros((4, 3))
+    planes[0, 0], planes[0, 2] = fx, cx - 0.5 + m
+    planes[1, 0], planes[1, 2] = -fx, width - 0.5 + m - cx
+    planes[2, 1], planes[2, 2] = fy, cy - 0.5 + m
+    planes[3, 1], planes[3, 2] = -fy, height - 0.5 + m - cy
     clamp = np.array([lx, hx, ly, hy])
     return planes, gc, clamp
 
 
 @njit(cache=True, nogil=True)
-def _visible_cells(cell_lo, cell_hi, cell_ext, R, t, planes, gc):
-    """Cells that may hold a drawn Gaussian: some corner in front of the near plane and, for each
-    side plane, some corner within the 3-sigma reach of it."""
+def _cells_in_view(cell_lo, cell_hi, cell_ext, view, K, width, height, planes, gc):
+    """The cells that may hold a drawn Gaussian: some corner in front of the near plane and, for
+    each side plane, some corner within the 3-sigma reach of it.
+
+    Returns:
+        ``(cells [C'] int64, z_range [C', 2] float64, rects [C', 4] int64)``: the camera-depth
+        range of each cell's box and the pixel rect (i0, i1, j0, j1) that its Gaussians'
+        footprint squares may cover (the whole image when the box crosses the near plane).
+    """
     n_cells = cell_lo.shape[0]
-    out = np.empty(n_cells, dtype=np.int64)
-    # World-space planes: camera-space value n . (R x + t) = (R^T n) . x + n . t.
-    nw = np.empty((5, 4))
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    # World-space planes (near, then the sides): camera-space n . (R x + t) = (R^T n) . x + n . t.
+    nw = np.zeros((5, 4))
     for k in range(5):
-        n = np.zeros(3)
-        if k == 0:
-            n[2] = 1.0
-        else:
-            n[:] = planes[k - 1]
-        for a in range(3):
-            nw[k, a] = n[0] * R[0, a] + n[1] * R[1, a] + n[2] * R[2, a]
-        nw[k, 3] = n[0] * t[0] + n[1] * t[1] + n[2] * t[2]
+        for a in range(4):
+            for b in range(3):
+                n_b = (1.0 if b == 2 else 0.0) if k == 0 else planes[k - 1, b]
+                nw[k, a] += n_b * view[b, a]
+    cells = np.empty(n_cells, dtype=np.int64)
+    z_range = np.empty((n_cells, 2))
+    rects = np.empty((n_cells, 4), dtype=np.int64)
     count = 0
     for c in range(n_cells):
         keep = True
         for k in range(5):
             best = nw[k, 3]
             for a in range(3):
-                lo, hi = cell_lo[c, a], cell_hi[c, a]
-                best += max(nw[k, a] * lo, nw[k, a] * hi)
+                best += max(nw[k, a] * cell_lo[c, a], nw[k, a] * cell_hi[c, a])
             # Near plane: the reference drops z <= NEAR_PLANE; sides: the bound of _project.
             if (best <= NEAR_PLANE) if k == 0 else (best < -gc * cell_ext[c]):
                 keep = False
                 break
-        if keep:
-            out[count] = c
-            count += 1
-    return out[:count]
+        if not keep:
+            continue
+        z_min, z_max = math.inf, -math.inf
+        u_min, u_max, v_min, v_max = math.inf, -math.inf, math.inf, -math.inf
+        for corner in range(8):
+            p0 = cell_hi[c, 0] if corner & 1 else cell_lo[c, 0]
+            p1 = cell_hi[c, 1] if corner & 2 else cell_lo[c, 1]
+            p2 = cell_hi[c, 2] if corner & 4 else cell_lo[c, 2]
+            x = view[0, 0] * p0 + view[0, 1] * p1 + view[0, 2] * p2 + view[0, 3]
+            y = view[1, 0] * p0 + view[1, 1] * p1 + view[1, 2] * p2 + view[1, 3]
+            z = view[2, 0] * p0 + view[2, 1] * p1 + view[2, 2] * p2 + view[2, 3]
+            z_min, z_max = min(z_min, z), max(z_max, z)
+            if z > 0:
+                u, v = fx * x / z + cx, fy * y / z + cy
+                u_min, u_max = min(u_min, u), max(u_max, u)
+                v_min, v_max = min(v_min, v), max(v_max, v)
+        cells[count] = c
+        z_range[count, 0], z_range[count, 1] = z_min, z_max
+        rect = (0, height - 1, 0, width - 1)
+        if z_min > NEAR_PLANE:
+            reach = gc * cell_ext[c] / z_min + _BLUR_MARGIN_PX
+            rect = (
+                max(math.ceil(v_min - reach - 0.5), 0),
+                min(math.floor(v_max + reach - 0.5), height - 1),
+                max(math.ceil(u_min - reach - 0.5), 0),
+                min(math.floor(u_max + reach - 0.5), width - 1),
+            )
+        rects[count, 0], rects[count, 1], rects[count, 2], rects[count, 3] = rect
+        count += 1
+    return cells[:count], z_range[:count], rects[:count]
 
 
 @njit(cache=True, nogil=True)
-def _sh_colour(sh, d0, d1, d2, degree, basis, out):
-    """out[:] = max(SH . basis(d) + 0.5, 0), the basis of ``render.sh_basis``; ``basis`` is a
-    [16] buffer."""
-    basis[0] = SH_C0
-    if degree >= 1:
-        basis[1], basis[2], basis[3] = -SH_C1 * d1, SH_C1 * d2, -SH_C1 * d0
-    if degree >= 2:
-        xx, yy, zz = d0 * d0, d1 * d1, d2 * d2
-        basis[4] = SH_C2[0] * d0 * d1
-        basis[5] = SH_C2[1] * d1 * d2
-        basis[6] = SH_C2[2] * (2 * zz - xx - yy)
-        basis[7] = SH_C2[3] * d0 * d2
-        basis[8] = SH_C2[4] * (xx - yy)
-        if degree >= 3:
-            basis[9] = SH_C3[0] * d1 * (3 * xx - yy)
-            basis[10] = SH_C3[1] * d0 * d1 * d2
-            basis[11] = SH_C3[2] * d1 * (4 * zz - xx - yy)
-            basis[12] = SH_C3[3] * d2 * (2 * zz - 3 * xx - 3 * yy)
-            basis[13] = SH_C3[4] * d0 * (4 * zz - xx - yy)
-            basis[14] = SH_C3[5] * d2 * (xx - yy)
-            basis[15] = SH_C3[6] * d0 * (xx - 3 * yy)
-    for ch in range(3):
-        acc = 0.0
-        for k in range((degree + 1) ** 2):
-            acc += basis[k] * sh[k, ch]
-        out[ch] = max(acc + 0.5, 0.0)
-
-
-@njit(cache=True, nogil=True)
-def _project(
-    points,
-    covs,
-    opacities,
-    sh,
-    degree,
-    scene_index,
-    cell_start,
-    cells,
-    z_lo,
-    z_hi,
-    done,
-    view,
-    K,
-    frustum,
-):
+def _project(points, covs, opacities, floors, sh, degree, cell_start, cells, z_lo, z_hi, done,
+             view, K, frustum):
     """Projects the Gaussians of ``cells`` with depth in [z_lo, z_hi); keeps those whose footprint
     square meets pixels not stopped yet (``done``: summed-area table of the stopped pixels).
 
     Returns:
-        ``(depth [M] float64, scene index [M] int64, params [M, 10] float32 (u, v, the conic's
-        three power coefficients, opacity, power floor, RGB), rects [M, 4] int32
-        (i0, i1, j0, j1))``: the
-        rect is the footprint square cut to the box of the ellipse outside which the power is
-        below the floor, so alpha < 1/255.
+        ``(depth [M] float64, source [M] int64 (column in the prepared scene), params [M, 9]
+        float32, rects [M, 4] int32 (i0, i1, j0, j1))``. A row of params is u, v, the power's
+        coefficients (power = qa dx^2 + qb dx dy + qc dy^2), opacity and RGB. The rect is the
+        footprint square cut to the box of the ellipse outside which alpha < 1/255.
     """
-    R, t = view[:3, :3], view[:3, 3]
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     planes, gc, clamp = frustum
-    height, width = done.shape[0] - 1, done.shape[1] - 1
-    campos = np.empty(3)
+    campos = np.zeros(3)
     for a in range(3):
-        campos[a] = -(R[0, a] * t[0] + R[1, a] * t[1] + R[2, a] * t[2])
+        for b in range(3):
+            campos[a] -= view[b, a] * view[b, 3]
     total = 0
     for c in cells:
         total += cell_start[c + 1] - cell_start[c]
     depth = np.empty(total)
-    index = np.empty(total, dtype=np.int64)
-    params = np.empty((total, 10), dtype=np.float32)
+    source = np.empty(total, dtype=np.int64)
+    params = np.empty((total, 9), dtype=np.float32)
     rects = np.empty((total, 4), dtype=np.int32)
-    colour, basis = np.empty(3), np.empty(16)
+    lanes = np.empty(_N_FIELDS * _CHUNK, dtype=np.float32)
+    z_lane, ok_lane = np.empty(_CHUNK), np.empty(_CHUNK, dtype=np.bool_)
     m = 0
     for c in cells:
-        for n in range(cell_start[c], cell_start[c + 1]):
-            opac = opacities[n]
-            if opac < MIN_ALPHA:  # alpha = o exp(power) <= o everywhere
+        for first in range(cell_start[c], cell_start[c + 1], _CHUNK):
+            size = min(_CHUNK, cell_start[c + 1] - first)
+            if not _cull_chunk(points, opacities, first, size, z_lo, z_hi, view, planes, gc,
+                               lanes, z_lane, ok_lane):
                 continue
-            px, py, pz = points[n, 0], points[n, 1], points[n, 2]
-            x = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
-            y = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
-            z = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
-            if z <= NEAR_PLANE or z < z_lo or z >= z_hi:
-                continue
-            reach = -gc * points[n, 3]
-            if (
-                planes[0, 0] * x + planes[0, 2] * z < reach
-                or planes[1, 0] * x + planes[1, 2] * z < reach
-                or planes[2, 1] * y + planes[2, 2] * z < reach
-                or planes[3, 1] * y + planes[3, 2] * z < reach
-            ):
-                continue
-            tx = z * min(max(x / z, -clamp[0]), clamp[1])
-            ty = z * min(max(y / z, -clamp[2]), clamp[3])
-            j00, j02 = fx / z, -fx * tx / (z * z)
-            j11, j12 = fy / z, -fy * ty / (z * z)
-            # Rows of J R: the 2D covariance is (J R) Sigma (J R)^T.
-            a0, a1 = j00 * R[0, 0] + j02 * R[2, 0], j00 * R[0, 1] + j02 * R[2, 1]
-            a2 = j00 * R[0, 2] + j02 * R[2, 2]
-            b0, b1 = j11 * R[1, 0] + j12 * R[2, 0], j11 * R[1, 1] + j12 * R[2, 1]
-            b2 = j11 * R[1, 2] + j12 * R[2, 2]
-            sxx, sxy, sxz = covs[n, 0], covs[n, 1], covs[n, 2]
-            syy, syz, szz = covs[n, 3], covs[n, 4], covs[n, 5]
-            s0 = sxx * a0 + sxy * a1 + sxz * a2
-            s1 = sxy * a0 + syy * a1 + syz * a2
-            s2 = sxz * a0 + syz * a1 + szz * a2
-            ca = a0 * s0 + a1 * s1 + a2 * s2 + COV2D_BLUR
-            cb = b0 * s0 + b1 * s1 + b2 * s2
-            cc = (
-                b0 * (sxx * b0 + sxy * b1 + sxz * b2)
-                + b1 * (sxy * b0 + syy * b1 + syz * b2)
-                + b2 * (sxz * b0 + syz * b1 + szz * b2)
-                + COV2D_BLUR
-            )
-            det = ca * cc - cb * cb
-            if det <= 0.0:
-                continue
-            mid = 0.5 * (ca + cc)
-            radius = math.ceil(3.0 * math.sqrt(mid + math.sqrt(max(mid * mid - det, 0.0))))
-            u, v = fx * x / z + cx, fy * y / z + cy
-            # The square, and within it the box of the ellipse outside which alpha < 1/255.
-            floor = math.log(MIN_ALPHA / opac) - 1e-4
-            reach_x = min(radius, math.sqrt(-2.0 * floor * ca))
-            reach_y = min(radius, math.sqrt(-2.0 * floor * cc))
-            j0 = max(math.ceil(u - radius - 0.5), math.ceil(u - reach_x - 0.5), 0)
-            j1 = min(math.floor(u + radius - 0.5), math.floor(u + reach_x - 0.5), width - 1)
-            i0 = max(math.ceil(v - radius - 0.5), math.ceil(v - reach_y - 0.5), 0)
-            i1 = min(math.floor(v + radius - 0.5), math.floor(v + reach_y - 0.5), height - 1)
-            if _all_done(done, i0, i1, j0, j1):
-                continue
-            d0, d1, d2 = px - campos[0], py - campos[1], pz - campos[2]
-            norm = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)
-            _sh_colour(sh[n], d0 / norm, d1 / norm, d2 / norm, degree, basis, colour)
-            depth[m], index[m] = z, scene_index[n]
-            row = params[m]
-            row[0], row[1] = u, v
-            # power = -0.5 (cc dx^2 - 2 cb dx dy + ca dy^2) / det
-            row[2], row[3], row[4] = -0.5 * cc / det, cb / det, -0.5 * ca / det
-            row[5] = opac
-            row[6] = floor  # power below it: alpha < 1/255 for sure
-            row[7], row[8], row[9] = colour[0], colour[1], colour[2]
-            rects[m, 0], rects[m, 1], rects[m, 2], rects[m, 3] = i0, i1, j0, j1
-            m += 1
-    return depth[:m], index[:m], params[:m], rects[:m]
+            _footprints(covs, floors, first, size, view, K, clamp, done.shape[0] - 1,
+                        done.shape[1] - 1, lanes, ok_lane)
+            for i in range(size):
+                if not ok_lane[i]:
+                    continue
+                i0, i1 = int(lanes[_I0 * _CHUNK + i]), int(lanes[_I1 * _CHUNK + i])
+                j0, j1 = int(lanes[_J0 * _CHUNK + i]), int(lanes[_J1 * _CHUNK + i])
+                if _all_done(done, i0, i1, j0, j1):
+                    continue
+                n = first + i
+                depth[m], source[m] = z_lane[i], n
+                for f in range(5):
+                    params[m, f] = lanes[(_U + f) * _CHUNK + i]
+                params[m, 5] = opacities[n]
+                d0, d1 = points[0, n] - campos[0], points[1, n] - campos[1]
+                d2 = points[2, n] - campos[2]
+                norm = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)
+                _shade(params, m, sh, n, degree, d0 / norm, d1 / norm, d2 / norm)
+                rects[m, 0], rects[m, 1], rects[m, 2], rects[m, 3] = i0, i1, j0, j1
+                m += 1
+    return depth[:m], source[:m], params[:m], rects[:m]
 
 
 @njit(cache=True, nogil=True)
-def _depth_order(depth, index):
-    """Front-to-back order of positive depths, ties by ``index``: an LSD radix sort of the float32
-    depths' bits, then each run of equal keys sorted by (float64 depth, index)."""
+def _cull_chunk(points, opacities, first, size, z_lo, z_hi, view, planes, gc, lanes, z_lane,
+                ok_lane):
+    """Camera coordinates of Gaussians ``first .. first + size - 1`` (size <= _CHUNK) into
+    ``lanes`` (fields _X, _Y, _Z; field f of the chunk's i-th Gaussian is lanes[f * _CHUNK + i])
+    and their float64 depths into ``z_lane``; ``ok_lane``: which pass the depth and frustum
+    tests. In float64, so that each Gaussian falls in exactly the slab of its depth, and branch
+    free, so that it vectorises.
+
+    Returns:
+        Whether any passes.
+    """
+    # Scalars, so that the loop need not reload them.
+    r00, r01, r02, t0 = view[0, 0], view[0, 1], view[0, 2], view[0, 3]
+    r10, r11, r12, t1 = view[1, 0], view[1, 1], view[1, 2], view[1, 3]
+    r20, r21, r22, t2 = view[2, 0], view[2, 1], view[2, 2], view[2, 3]
+    left_x, left_z, right_x, right_z = planes[0, 0], planes[0, 2], planes[1, 0], planes[1, 2]
+    top_y, top_z, bottom_y, bottom_z = planes[2, 1], planes[2, 2], planes[3, 1], planes[3, 2]
+    for i in range(size):
+        n = np.uint64(first + i)  # unsigned: no wraparound test
+        px, py, pz = points[0, n], points[1, n], points[2, n]
+        x = r00 * px + r01 * py + r02 * pz + t0
+        y = r10 * px + r11 * py + r12 * pz + t1
+        z = r20 * px + r21 * py + r22 * pz + t2
+        reach = -gc * points[3, n]
+        ok_lane[i] = (
+            (opacities[n] >= MIN_ALPHA)  # alpha = o exp(power) <= o everywhere
+            & (z > NEAR_PLANE)
+            & (z >= z_lo)
+            & (z < z_hi)
+            & (left_x * x + left_z * z >= reach)
+            & (right_x * x + right_z * z >= reach)
+            & (top_y * y + top_z * z >= reach)
+            & (bottom_y * y + bottom_z * z >= reach)
+        )
+        z_lane[i] = z
+        lanes[_X * _CHUNK + i], lanes[_Y * _CHUNK + i], lanes[_Z * _CHUNK + i] = x, y, z
+    n_ok = 0
+    for i in range(size):
+        n_ok += ok_lane[i]
+    return n_ok > 0
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _footprints(covs, floors, first, size, view, K, clamp, height, width, lanes, ok_lane):
+    """The screen footprints of a chunk that :func:`_cull_chunk` filled: fields _U, _V, the
+    power's coefficients _QA, _QB, _QC and the rect _I0, _I1, _J0, _J1 of ``lanes``; clears
+    ``ok_lane`` where the 2D covariance is degenerate or the rect empty. In float32 and branch
+    free (lanes that failed the tests get garbage), so that it vectorises 8 wide."""
+    f32 = np.float32
+    fx, fy, cx, cy = f32(K[0, 0]), f32(K[1, 1]), f32(K[0, 2]), f32(K[1, 2])
+    r00, r01, r02 = f32(view[0, 0]), f32(view[0, 1]), f32(view[0, 2])
+    r10, r11, r12 = f32(view[1, 0]), f32(view[1, 1]), f32(view[1, 2])
+    r20, r21, r22 = f32(view[2, 0]), f32(view[2, 1]), f32(view[2, 2])
+    lo_x, hi_x, lo_y, hi_y = f32(-clamp[0]), f32(clamp[1]), f32(-clamp[2]), f32(clamp[3])
+    last_j, last_i = f32(width - 1), f32(height - 1)
+    blur, half, one, zero = f32(COV2D_BLUR), f32(0.5), f32(1.0), f32(0.0)
+    for i in range(size):
+        n = np.uint64(first + i)  # unsigned: no wraparound test
+        x, y, z = lanes[_X * _CHUNK + i], lanes[_Y * _CHUNK + i], lanes[_Z * _CHUNK + i]
+        inv_z = one / z
+        tx = min(max(x * inv_z, lo_x), hi_x)
+        ty = min(max(y * inv_z, lo_y), hi_y)
+        j00, j02 = fx * inv_z, -fx * tx * inv_z
+        j11, j12 = fy * inv_z, -fy * ty * inv_z
+        # Rows of J R: the 2D covariance is (J R) Sigma (J R)^T.
+        a0, a1, a2 = j00 * r00 + j02 * r20, j00 * r01 + j02 * r21, j00 * r02 + j02 * r22
+        b0, b1, b2 = j11 * r10 + j12 * r20, j11 * r11 + j12 * r21, j11 * r12 + j12 * r22
+        sxx, sxy, sxz = covs[0, n], covs[1, n], covs[2, n]
+        syy, syz, szz = covs[3, n], covs[4, n], covs[5, n]
+        s0 = sxx * a0 + sxy * a1 + sxz * a2
+        s1 = sxy * a0 + syy * a1 + syz * a2
+        s2 = sxz * a0 + syz * a1 + szz * a2
+        ca = a0 * s0 + a1 * s1 + a2 * s2 + blur
+        cb = b0 * s0 + b1 * s1 + b2 * s2
+        cc = (
+            b0 * (sxx * b0 + sxy * b1 + sxz * b2)
+            + b1 * (sxy * b0 + syy * b1 + syz * b2)
+            + b2 * (sxz * b0 + syz * b1 + szz * b2)
+            + blur
+        )
+        det = ca * cc - cb * cb
+        mid = half * (ca + cc)
+        radius = np.ceil(f32(3.0) * math.sqrt(mid + math.sqrt(max(mid * mid - det, zero))))
+        u, v = fx * x * inv_z + cx, fy * y * inv_z + cy
+        # The square, and within it the box of the ellipse outside which alpha < 1/255.
+        reach_x = min(radius, math.sqrt(f32(-2.0) * floors[n] * ca))
+        reach_y = min(radius, math.sqrt(f32(-2.0) * floors[n] * cc))
+        j0 = max(np.ceil(u - reach_x - half), zero)
+        j1 = min(np.floor(u + reach_x - half), last_j)
+        i0 = max(np.ceil(v - reach_y - half), zero)
+        i1 = min(np.floor(v + reach_y - half), last_i)
+        ok_lane[i] &= (det > zero) & (j0 <= j1) & (i0 <= i1)
+        inv_det = one / det
+        lanes[_U * _CHUNK + i], lanes[_V * _CHUNK + i] = u, v
+        lanes[_QA * _CHUNK + i] = -half * cc * inv_det
+        lanes[_QB * _CHUNK + i] = cb * inv_det
+        lanes[_QC * _CHUNK + i] = -half * ca * inv_det
+        lanes[_I0 * _CHUNK + i], lanes[_I1 * _CHUNK + i] = i0, i1
+        lanes[_J0 * _CHUNK + i], lanes[_J1 * _CHUNK + i] = j0, j1
+
+
+@njit(cache=True, nogil=True)
+def _depth_order(depth, tie):
+    """Front-to-back order of positive depths, ties by ``tie`` (distinct): an LSD radix sort of the
+    float32 depths' bits, then each run of equal keys sorted by (float64 depth, tie)."""
     m = depth.size
-    keys = depth.astype(np.float32).view(np.uint32)
-    order = np.arange(m).astype(np.int32)
+    depth32 = np.empty(m, dtype=np.float32)
+    order = np.empty(m, dtype=np.int32)
+    for k in range(m):
+        depth32[k], order[k] = depth[k], k
+    if m == 0:
+        return order
+    keys = depth32.view(np.uint32)
     keys_tmp = np.empty_like(keys)
     order_tmp = np.empty_like(order)
     counts = np.empty(1 << _RADIX_BITS, dtype=np.int64)
@@ -465,7 +527,7 @@ def _depth_order(depth, index):
         counts[:] = 0
         for k in range(m):
             counts[(keys[k] >> shift) & _RADIX_MASK] += 1
-        if m == 0 or counts.max() == m:  # every key has this digit: the pass would not move any
+        if counts[(keys[0] >> shift) & _RADIX_MASK] == m:  # all have this digit: nothing moves
             continue
         acc = 0
         for d in range(counts.size):
@@ -481,29 +543,35 @@ def _depth_order(depth, index):
     for k in range(1, m + 1):
         if k == m or keys[k] != keys[first]:
             if k - first > 1:
-                _order_run(order[first:k], depth, index)
+                _sort_run(order, first, k, depth, tie)
             first = k
     return order
 
 
 @njit(cache=True, nogil=True)
-def _order_run(run, depth, index):
-    """Sorts ``run`` (indices into depth/index) in place by (depth, index)."""
-    tie = np.empty(len(run))
-    for r in range(len(run)):
-        tie[r] = index[run[r]]
-    by_index = run[np.argsort(tie)]  # scene indices are distinct
-    exact = np.empty(len(run))
-    for r in range(len(run)):
-        exact[r] = depth[by_index[r]]
-    run[:] = by_index[np.argsort(exact, kind="mergesort")]
+def _sort_run(order, lo, hi, depth, tie):
+    """Sorts ``order[lo:hi]`` in place by (depth, tie): a Shell sort (the keys are distinct, so
+    stability does not matter, and runs are short)."""
+    gap = hi - lo
+    while gap > 1:
+        gap = max(1, gap * 5 // 11)
+        for a in range(lo + gap, hi):
+            item, b = order[a], a
+            while b - gap >= lo and (
+                depth[item] < depth[order[b - gap]]
+                or (depth[item] == depth[order[b - gap]] and tie[item] < tie[order[b - gap]])
+            ):
+                order[b] = order[b - gap]
+                b -= gap
+            order[b] = item
 
 
 @njit(cache=True, nogil=True)
-def _bin_tiles(rects, n_tx, n_ty):
-    """Tile lists in the order of ``rects``: list of tile k is ``items[start[k]:start[k + 1]]``."""
+def _bin_tiles(rects, order, n_tx, n_ty):
+    """Tile lists in ``order``: list of tile k is ``items[start[k]:start[k + 1]]``, indices into
+    ``rects``."""
     start = np.zeros(n_tx * n_ty + 1, dtype=np.int64)
-    for g in range(rects.shape[0]):
+    for g in order:
         for ty in range(rects[g, 0] // TILE, rects[g, 1] // TILE + 1):
             for tx in range(rects[g, 2] // TILE, rects[g, 3] // TILE + 1):
                 start[ty * n_tx + tx + 1] += 1
@@ -511,7 +579,7 @@ def _bin_tiles(rects, n_tx, n_ty):
         start[k + 1] += start[k]
     fill = start[:-1].copy()
     items = np.empty(start[-1], dtype=np.int32)
-    for g in range(rects.shape[0]):
+    for g in order:
         for ty in range(rects[g, 0] // TILE, rects[g, 1] // TILE + 1):
             for tx in range(rects[g, 2] // TILE, rects[g, 3] // TILE + 1):
                 k = ty * n_tx + tx
@@ -520,7 +588,7 @@ def _bin_tiles(rects, n_tx, n_ty):
     return start, items
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _all_done(done, i0, i1, j0, j1):
     """Whether every pixel of rows i0..i1, columns j0..j1 has stopped (an empty rect has)."""
     if i0 > i1 or j0 > j1:
@@ -530,103 +598,115 @@ def _all_done(done, i0, i1, j0, j1):
 
 
 @njit(cache=True, nogil=True)
-def _update_done(trans, done):
+def _update_done(state, n_tx, done):
     """Summed-area table of the stopped pixels (negative transmittance)."""
-    for i in range(trans.shape[0]):
+    for i in range(done.shape[0] - 1):
         acc = 0
-        for j in range(trans.shape[1]):
-            acc += trans[i, j] <= 0
+        for j in range(done.shape[1] - 1):
+            acc += state[((i // TILE) * n_tx + j // TILE) * TILE + i % TILE, j % TILE] <= 0
             done[i + 1, j + 1] = done[i, j + 1] + acc
 
 
-@njit(cache=True, nogil=True)
-def _cell_bounds(cells, cell_lo, cell_hi, cell_ext, view, K, width, height, gc):
-    """Per cell: the camera-depth range of its box and the pixel rect (i0, i1, j0, j1) that its
-    Gaussians' footprint squares may cover (the whole image when the box crosses the near
-    plane)."""
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    z_range = np.empty((len(cells), 2))
-    rects = np.empty((len(cells), 4), dtype=np.int64)
-    for k in range(len(cells)):
-        c = cells[k]
-        z_min, z_max = math.inf, -math.inf
-        u_min, u_max, v_min, v_max = math.inf, -math.inf, math.inf, -math.inf
-        for corner in range(8):
-            p = np.empty(3)
-            for a in range(3):
-                p[a] = cell_hi[c, a] if (corner >> a) & 1 else cell_lo[c, a]
-            x = view[0, 0] * p[0] + view[0, 1] * p[1] + view[0, 2] * p[2] + view[0, 3]
-            y = view[1, 0] * p[0] + view[1, 1] * p[1] + view[1, 2] * p[2] + view[1, 3]
-            z = view[2, 0] * p[0] + view[2, 1] * p[1] + view[2, 2] * p[2] + view[2, 3]
-            z_min, z_max = min(z_min, z), max(z_max, z)
-            if z > 0:
-                u, v = fx * x / z + cx, fy * y / z + cy
-                u_min, u_max = min(u_min, u), max(u_max, u)
-                v_min, v_max = min(v_min, v), max(v_max, v)
-        z_range[k, 0], z_range[k, 1] = z_min, z_max
-        rects[k, 0], rects[k, 1], rects[k, 2], rects[k, 3] = 0, height - 1, 0, width - 1
-        if z_min > NEAR_PLANE:
-            reach = gc * cell_ext[c] / z_min + _BLUR_MARGIN_PX
-            rects[k, 0] = max(math.ceil(v_min - reach - 0.5), 0)
-            rects[k, 1] = min(math.floor(v_max + reach - 0.5), height - 1)
-            rects[k, 2] = max(math.ceil(u_min - reach - 0.5), 0)
-            rects[k, 3] = min(math.floor(u_max + reach - 0.5), width - 1)
-    return z_range, rects
+@njit(cache=True, nogil=True, inline="always")
+def _shade(params, g, sh, n, degree, d0, d1, d2):
+    """params[g, 6:9] = max(SH . basis(d) + 0.5, 0) for Gaussian ``n`` of the prepared scene,
+    the basis of ``render.sh_basis`` at the unit direction d."""
+    xx, yy, zz = d0 * d0, d1 * d1, d2 * d2
+    for ch in range(3):
+        acc = SH_C0 * sh[n, 0, ch]
+        if degree >= 1:
+            acc += SH_C1 * (-d1 * sh[n, 1, ch] + d2 * sh[n, 2, ch] - d0 * sh[n, 3, ch])
+        if degree >= 2:
+            acc += (
+                SH_C2[0] * d0 * d1 * sh[n, 4, ch]
+                + SH_C2[1] * d1 * d2 * sh[n, 5, ch]
+                + SH_C2[2] * (2 * zz - xx - yy) * sh[n, 6, ch]
+                + SH_C2[3] * d0 * d2 * sh[n, 7, ch]
+                + SH_C2[4] * (xx - yy) * sh[n, 8, ch]
+            )
+        if degree >= 3:
+            acc += (
+                SH_C3[0] * d1 * (3 * xx - yy) * sh[n, 9, ch]
+                + SH_C3[1] * d0 * d1 * d2 * sh[n, 10, ch]
+                + SH_C3[2] * d1 * (4 * zz - xx - yy) * sh[n, 11, ch]
+                + SH_C3[3] * d2 * (2 * zz - 3 * xx - 3 * yy) * sh[n, 12, ch]
+                + SH_C3[4] * d0 * (4 * zz - xx - yy) * sh[n, 13, ch]
+                + SH_C3[5] * d2 * (xx - yy) * sh[n, 14, ch]
+                + SH_C3[6] * d0 * (xx - 3 * yy) * sh[n, 15, ch]
+            )
+        params[g, 6 + ch] = max(acc + 0.5, 0.0)
 
 
-@njit(cache=True, nogil=True)
-def _composite(params, rects, start, items, n_tx, trans, rgb, row_left, tile_left):
-    """Front-to-back compositing of each tile's list into ``trans`` [H, W] and ``rgb``
-    [H, W, 3], continuing from their state; a stopped pixel keeps its transmittance negated.
-    ``row_left`` [H, n_tx] and ``tile_left`` [n_tiles] count each tile row's and tile's pixels
-    not stopped yet."""
-    height, width = trans.shape
+@njit(cache=True, nogil=True, fastmath={"contract"})
+def _exp(x):
+    """exp(x) of a float32 x <= 0, in plain arithmetic that vectorises: exp(x / 16) by its Taylor
+    series to degree 5, squared four times, which is within 6e-5 relative. x is clamped to
+    >= -6, where alpha = opacity exp(x) < 1/255 whatever the opacity, so it counts for nothing."""
+    z = max(x, np.float32(-6.0)) * np.float32(1.0 / 16.0)
+    p = _F_ONE + z * (_F_ONE + z * (_F_HALF + z * (_F_SIXTH + z * (_F_24TH + z * _F_120TH))))
+    p *= p
+    p *= p
+    p *= p
+    return p * p
+
+
+@njit(cache=True, nogil=True, fastmath={"contract"})
+def _composite(params, rects, start, items, n_tx, state, row_left, tile_left, stopped):
+    """Front-to-back compositing of each tile's list into ``state``, continuing from it.
+
+    Args:
+        params, rects: the Gaussians, as :func:`_project` gives them.
+        start, items: the tile lists of :func:`_bin_tiles`.
+        n_tx: tiles per image row.
+        state: [tiles * TILE, 4 * TILE] float32: row ``k * TILE + r`` holds row r of tile k,
+            the transmittance of its TILE pixels, then their red, green and blue. A stopped
+            pixel keeps its transmittance negated.
+        row_left: [tiles, TILE] pixels not stopped yet in each tile row.
+        tile_left: [tiles] pixels not stopped yet in each tile.
+        stopped: [TILE] int32 scratch.
+
+    A tile row is a vector: all its pixels are evaluated, and those outside the Gaussian's rect
+    or below the alpha threshold take alpha 0.
+    """
     for k in range(len(tile_left)):
         if tile_left[k] == 0:
             continue
         y0, x0 = (k // n_tx) * TILE, (k % n_tx) * TILE
-        y1, x1 = min(y0 + TILE, height) - 1, min(x0 + TILE, width) - 1
-        tx = k % n_tx
-        for g in items[start[k] : start[k + 1]]:
-            ia, ib = max(rects[g, 0], y0), min(rects[g, 1], y1)
-            ja, jb = max(rects[g, 2], x0), min(rects[g, 3], x1)
-            p = params[g]
-            u, v, qa, qb, qc, opac, floor = p[0], p[1], p[2], p[3], p[4], p[5], p[6]
-            for i in range(ia, ib + 1):
-                if row_left[i, tx] == 0:
+        for q in range(start[k], start[k + 1]):
+            g = items[q]
+            r0, r1 = max(rects[g, 0] - y0, 0), min(rects[g, 1] - y0, TILE - 1)
+            l0, l1 = max(rects[g, 2] - x0, 0), min(rects[g, 3] - x0, TILE - 1)
+            u, v = params[g, 0] - np.float32(x0), params[g, 1] - np.float32(y0)
+            qa, qb, qc, opac = params[g, 2], params[g, 3], params[g, 4], params[g, 5]
+            red, green, blue = params[g, 6], params[g, 7], params[g, 8]
+            for r in range(r0, r1 + 1):
+                if row_left[k, r] == 0:
                     continue
-                dy = np.float32(i) + _F_HALF - v
-                # This row's pixels with power >= floor: qa dx^2 + lin dx + c >= 0, qa < 0.
-                lin, c = qb * dy, qc * dy * dy - floor
-                disc = lin * lin - np.float32(4.0) * qa * c
-                if disc < 0:
-                    continue
-                root = math.sqrt(disc)
-                span_lo = u - _F_HALF + (root - lin) / (np.float32(2.0) * qa) - _F_SPAN_SLACK
-                span_hi = u - _F_HALF - (root + lin) / (np.float32(2.0) * qa) + _F_SPAN_SLACK
-                j_first = max(ja, int(math.ceil(span_lo)))
-                for j in range(j_first, min(jb, int(math.floor(span_hi))) + 1):
-                    t = trans[i, j]
-                    if t <= 0:
-                        continue
-                    dx = np.float32(j) + _F_HALF - u
-                    power = (qa * dx + lin) * dx + qc * dy * dy
-                    if power < floor:
-                        continue
-                    alpha = min(_F_MAX_ALPHA, opac * math.exp(power))
-                    if alpha < _F_MIN_ALPHA:
-                        continue
+                row = k * TILE + r
+                dy = np.float32(r) + _F_HALF - v
+                lin, sq = qb * dy, qc * dy * dy
+                for l in range(TILE):
+                    dx = np.float32(l) + _F_HALF - u
+                    alpha = min(_F_MAX_ALPHA, opac * _exp((qa * dx + lin) * dx + sq))
+                    t = state[row, l]
+                    live = t > 0
+                    draw = (l0 <= l) & (l <= l1) & live & (alpha >= _F_MIN_ALPHA)
+                    alpha = alpha if draw else np.float32(0.0)
                     next_t = t * (_F_ONE - alpha)
-                    if next_t < _F_MIN_T:
-                        trans[i, j] = -t
-                        row_left[i, tx] -= 1
-                        tile_left[k] -= 1
-                        continue
-                    w = alpha * t
-                    rgb[0, i, j] += w * p[7]
-                    rgb[1, i, j] += w * p[8]
-                    rgb[2, i, j] += w * p[9]
-                    trans[i, j] = next_t
+                    # As the reference: the Gaussian that would drop T below the threshold
+                    # ends the pixel without being added.
+                    stop = live & (next_t < _F_MIN_T)
+                    state[row, l] = -t if stop else next_t
+                    w = np.float32(0.0) if stop else alpha * t
+                    state[row, TILE + l] += w * red
+                    state[row, 2 * TILE + l] += w * green
+                    state[row, 3 * TILE + l] += w * blue
+                    stopped[l] = stop
+                n_stop = 0
+                for l in range(TILE):  # a loop apart, so that the one above vectorises
+                    n_stop += stopped[l]
+                row_left[k, r] -= n_stop
+                tile_left[k] -= n_stop
             if tile_left[k] == 0:
                 break
 
@@ -636,13 +716,14 @@ def _render(
     points,
     covs,
     opacities,
+    floors,
     sh,
     degree,
-    scene_index,
     cell_lo,
     cell_hi,
     cell_ext,
     cell_start,
+    scene_index,
     view,
     K,
     width,
@@ -651,27 +732,27 @@ def _render(
 ):
     frustum = _frustum(view, K, width, height)
     planes, gc, _ = frustum
-    cells = _visible_cells(cell_lo, cell_hi, cell_ext, view[:3, :3], view[:3, 3], planes, gc)
-    z_range, cell_rects = _cell_bounds(
-        cells, cell_lo, cell_hi, cell_ext, view, K, width, height, gc
+    cells, z_range, cell_rects = _cells_in_view(
+        cell_lo, cell_hi, cell_ext, view, K, width, height, planes, gc
     )
     n_tx, n_ty = (width + TILE - 1) // TILE, (height + TILE - 1) // TILE
-    trans = np.ones((height, width), dtype=np.float32)
-    rgb = np.zeros((3, height, width), dtype=np.float32)
-    row_left = np.empty((height, n_tx), dtype=np.int64)
-    for tx in range(n_tx):
-        row_left[:, tx] = min(TILE, width - tx * TILE)
-    tile_left = np.empty(n_tx * n_ty, dtype=np.int64)
-    for k in range(n_tx * n_ty):
-        tile_left[k] = row_left[(k // n_tx) * TILE, k % n_tx] * min(
-            TILE, height - (k // n_tx) * TILE
-        )
-    done = np.zeros((height + 1, width + 1), dtype=np.int64)
+    state = np.zeros((n_tx * n_ty * TILE, 4 * TILE), dtype=np.float32)
+    row_left = np.zeros((n_tx * n_ty, TILE), dtype=np.int32)
+    tile_left = np.zeros(n_tx * n_ty, dtype=np.int32)
+    for i in range(n_ty * TILE):
+        for j in range(n_tx * TILE):
+            k = (i // TILE) * n_tx + j // TILE
+            real = i < height and j < width  # pixels of the padding start stopped
+            state[k * TILE + i % TILE, j % TILE] = 1.0 if real else -1.0
+            row_left[k, i % TILE] += real
+            tile_left[k] += real
+    done = np.zeros((height + 1, width + 1), dtype=np.int32)
+    stopped = np.zeros(TILE, dtype=np.int32)
     scanned = np.zeros(len(cells), dtype=np.bool_)
+    active = np.empty(len(cells), dtype=np.int64)
     n_projected, n_pairs = 0, 0
     for s in range(len(SLAB_EDGES) - 1):
         z_lo, z_hi = SLAB_EDGES[s], SLAB_EDGES[s + 1]
-        active = np.empty(len(cells), dtype=np.int64)
         n_active = 0
         for k in range(len(cells)):
             r = cell_rects[k]
@@ -685,35 +766,26 @@ def _render(
                 n_active += 1
         if n_active == 0:
             continue
-        depth, index, params, rects = _project(
-            points,
-            covs,
-            opacities,
-            sh,
-            degree,
-            scene_index,
-            cell_start,
-            active[:n_active],
-            z_lo,
-            z_hi,
-            done,
-            view,
-            K,
-            frustum,
+        depth, source, params, rects = _project(
+            points, covs, opacities, floors, sh, degree, cell_start, active[:n_active], z_lo,
+            z_hi, done, view, K, frustum,
         )
-        order = _depth_order(depth, index)
-        params, rects = params[order], rects[order]
-        start, items = _bin_tiles(rects, n_tx, n_ty)
-        _composite(params, rects, start, items, n_tx, trans, rgb, row_left, tile_left)
-        _update_done(trans, done)
+        tie = np.empty(len(source), dtype=np.int64)
+        for m in range(len(source)):
+            tie[m] = scene_index[source[m]]
+        order = _depth_order(depth, tie)
+        start, items = _bin_tiles(rects, order, n_tx, n_ty)
+        _composite(params, rects, start, items, n_tx, state, row_left, tile_left, stopped)
+        _update_done(state, n_tx, done)
         n_projected += len(order)
         n_pairs += len(items)
     image = np.empty((height, width, 3), dtype=np.float32)
     for i in range(height):
         for j in range(width):
-            t = abs(trans[i, j])
+            row, l = ((i // TILE) * n_tx + j // TILE) * TILE + i % TILE, j % TILE
+            t = abs(state[row, l])
             for ch in range(3):
-                image[i, j, ch] = rgb[ch, i, j] + t * background[ch]
+                image[i, j, ch] = state[row, (1 + ch) * TILE + l] + t * background[ch]
     in_cells, in_scanned = 0, 0
     for k in range(len(cells)):
         size = cell_start[cells[k] + 1] - cell_start[cells[k]]
