@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -41,18 +42,18 @@ MIN_ALPHA = 1.0 / 255.0
 MIN_TRANSMITTANCE = 1e-4
 
 
-def sh_basis(dirs: np.ndarray, degree: int) -> np.ndarray:
-    """The real SH basis at unit directions.
+def sh_columns(x: Any, y: Any, z: Any, degree: int) -> list:
+    """The real SH basis functions at unit directions (x, y, z), one column each, in the
+    coefficient order of the INRIA .ply; numpy arrays or torch tensors alike.
 
     Args:
-        dirs: [N, 3] unit directions.
+        x: the directions' x components, any shape (y, z the same).
         degree: 0..3.
 
     Returns:
-        [N, (degree + 1) ** 2] basis values, in the coefficient order of the INRIA .ply.
+        (degree + 1) ** 2 arrays of x's shape.
     """
-    x, y, z = dirs[:, 0], dirs[:, 1], dirs[:, 2]
-    cols = [np.full_like(x, SH_C0)]
+    cols = [x * 0 + SH_C0]
     if degree >= 1:
         cols += [-SH_C1 * y, SH_C1 * z, -SH_C1 * x]
     if degree >= 2:
@@ -74,7 +75,20 @@ def sh_basis(dirs: np.ndarray, degree: int) -> np.ndarray:
             SH_C3[5] * z * (xx - yy),
             SH_C3[6] * x * (xx - 3 * yy),
         ]
-    return np.stack(cols, axis=1)
+    return cols
+
+
+def sh_basis(dirs: np.ndarray, degree: int) -> np.ndarray:
+    """The real SH basis at unit directions.
+
+    Args:
+        dirs: [N, 3] unit directions.
+        degree: 0..3.
+
+    Returns:
+        [N, (degree + 1) ** 2] basis values, in the coefficient order of the INRIA .ply.
+    """
+    return np.stack(sh_columns(dirs[:, 0], dirs[:, 1], dirs[:, 2], degree), axis=1)
 
 
 def sh_colours(gaussians: Gaussians, campos: np.ndarray) -> np.ndarray:

@@ -29,11 +29,8 @@ from navlab.envs.beogym.render import (
     MIN_ALPHA,
     MIN_TRANSMITTANCE,
     NEAR_PLANE,
-    SH_C0,
-    SH_C1,
-    SH_C2,
-    SH_C3,
     _check_camera,
+    sh_columns,
 )
 
 CHUNK_ELEMENTS = 1 << 19  # Gaussians x pixels at once: 2 MB float32 buffers (faster than 8 MB)
@@ -49,30 +46,7 @@ def sh_basis_torch(dirs: torch.Tensor, degree: int) -> torch.Tensor:
     Returns:
         [N, (degree + 1) ** 2] basis values, in the coefficient order of the INRIA .ply.
     """
-    x, y, z = dirs.unbind(-1)
-    cols = [torch.full_like(x, SH_C0)]
-    if degree >= 1:
-        cols += [-SH_C1 * y, SH_C1 * z, -SH_C1 * x]
-    if degree >= 2:
-        xx, yy, zz = x * x, y * y, z * z
-        cols += [
-            SH_C2[0] * x * y,
-            SH_C2[1] * y * z,
-            SH_C2[2] * (2 * zz - xx - yy),
-            SH_C2[3] * x * z,
-            SH_C2[4] * (xx - yy),
-        ]
-    if degree >= 3:
-        cols += [
-            SH_C3[0] * y * (3 * xx - yy),
-            SH_C3[1] * x * y * z,
-            SH_C3[2] * y * (4 * zz - xx - yy),
-            SH_C3[3] * z * (2 * zz - 3 * xx - 3 * yy),
-            SH_C3[4] * x * (4 * zz - xx - yy),
-            SH_C3[5] * z * (xx - yy),
-            SH_C3[6] * x * (xx - 3 * yy),
-        ]
-    return torch.stack(cols, dim=-1)
+    return torch.stack(sh_columns(*dirs.unbind(-1), degree), dim=-1)
 
 
 def _rotations(quats: torch.Tensor) -> torch.Tensor:
