@@ -10,13 +10,14 @@ images ``cv2.imwrite`` (JPEG encode + write) of each BGR array, for compressed o
 ``cv2.imdecode`` + ``cv2.imwrite``. Ingest keeps a CompressedImage's JPEG bytes as they are, so
 on compressed bags it has no decode/encode to do and may beat the reference. The issue asks
 ingest to stay within 2x of the reference. Each bag also costs ingest a fixed start-up (rosbags
-parsing the message definitions, ~20 ms here, once per bag), which the two raw lengths separate
+opening it and generating its deserialisers, ~50 ms here, once per bag), which the two raw lengths separate
 from the per-message cost. Ingest encodes on :data:`WORKERS` threads while it reads the bag
 (its default); the single-threaded ingest is timed too. OpenCV's own JPEG encode is one thread.
 
 Peak memory is the resident set high-water mark (``VmHWM``) of a fresh process that ingests
-one bag, for the raw bag of :data:`SECONDS` and of twice as many seconds, beside that of a process
-that only imports the modules; bounded memory shows as the same peak for both lengths.
+one bag, for the raw bag of :data:`SECONDS` and of :data:`LONG` times as many seconds, beside
+that of a process that only imports the modules; bounded memory shows as the same peak for both
+lengths.
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ from navlab.campus.synthetic import SyntheticTruth, write_synthetic_session
 
 CAMERAS = 3
 WIDTH, HEIGHT = 640, 480
-SECONDS = 2.0  # 90 images: ~14 s to render per bag, ~1-2 s to ingest
+SECONDS = 2.0  # 90 images: ~14 s to render per bag, ~0.2 s to ingest
+LONG = 4  # the long raw bag: 8 s, 360 images, 340 MB
 STILL_S = 1.0
 REPEATS = 5
 JPEG_QUALITY = 95  # ingest's default
@@ -144,7 +146,7 @@ def campus_ingest(tmp: Path) -> dict[str, Any]:
     bag, and the peak memory of ingesting each raw bag."""
     bags = {  # name -> (seconds, image format)
         "raw": (SECONDS, "raw"),
-        "raw_long": (2 * SECONDS, "raw"),
+        "raw_long": (LONG * SECONDS, "raw"),
         "compressed": (SECONDS, "compressed"),
     }
     throughput, memory = {}, {"imports_only_mb": _peak_rss_mb(None, tmp / "imports")}

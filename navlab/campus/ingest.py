@@ -27,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import math
 import os
 import shutil
 import zipfile
@@ -251,11 +252,12 @@ def cloud_to_array(msg: Any) -> np.ndarray:
 def pose_matrix(msg: Any) -> np.ndarray:
     """(4, 4) T of an Odometry, PoseStamped or PoseWithCovarianceStamped message."""
     pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
-    q = np.array([pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w])
-    norm = np.linalg.norm(q)
-    if not norm > 0 or not np.isfinite(norm):
-        raise ValueError(f"pose has an invalid orientation quaternion {q.tolist()}")
-    x, y, z, w = q / norm
+    q = [pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w]
+    # math, not numpy: a BLAS call per message costs ~0.2 ms while the encoder threads run
+    norm = math.hypot(*q)
+    if not norm > 0 or not math.isfinite(norm):
+        raise ValueError(f"pose has an invalid orientation quaternion {q}")
+    x, y, z, w = (float(v) / norm for v in q)
     T = np.eye(4)
     T[:3, :3] = [
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
