@@ -207,12 +207,13 @@ def pretrain(cfg: DictConfig) -> None:
     import lightning as L
     from hydra.utils import instantiate
 
-    from navlab.encoders import save_encoder
+    from navlab.encoders import load_encoder, save_encoder
     from navlab.pretrain import EncoderPretrainModule, check_artifact
     from navlab.tracking import write_run_manifest
     from navlab.tracking.runs import LAST_CHECKPOINT
 
     _setup(cfg.threads)
+    artifact = _encoder_artifact(cfg)
     if (placed := _run_dir(cfg, LAST_CHECKPOINT)) is None:
         return
     run_dir, resume = placed
@@ -220,7 +221,7 @@ def pretrain(cfg: DictConfig) -> None:
     if cfg.objective.name == "mdn_rnn":
         _pretrain_memory(cfg, run_dir, resume)
         return
-    encoder = _pretrain_encoder(cfg)
+    encoder = instantiate(cfg.encoder) if artifact is None else load_encoder(artifact)
     criterion = instantiate(cfg.objective.criterion)
     module = EncoderPretrainModule(
         encoder,
@@ -271,16 +272,14 @@ def pretrain(cfg: DictConfig) -> None:
     print(f"logs:    {run_dir}")
 
 
-def _pretrain_encoder(cfg: DictConfig) -> torch.nn.Module:
-    """The encoder to pretrain: ``cfg.encoder`` built fresh, or with ``encoder=artifact`` an
-    earlier run's ``encoder.pt`` (for a decoder-only fit); ``cfg.encoder`` then becomes the
-    artifact's own config, so the run's encoder.pt rebuilds like the original."""
-    from hydra.utils import instantiate
-
-    from navlab.encoders import load_encoder, read_artifact
+def _encoder_artifact(cfg: DictConfig) -> Path | None:
+    """With ``encoder=artifact`` (a decoder-only fit on an earlier run's ``encoder.pt``): the
+    artifact, after making ``cfg.encoder`` its own config, so that the run's config is complete
+    from the start and its encoder.pt rebuilds like the original; else None."""
+    from navlab.encoders import read_artifact
 
     if "artifact" not in cfg.encoder:
-        return instantiate(cfg.encoder)
+        return None
     if OmegaConf.is_missing(cfg.encoder, "artifact"):
         raise ValueError("encoder.artifact: required with encoder=artifact, e.g. .../encoder.pt")
     path = Path(cfg.encoder.artifact)
@@ -294,7 +293,7 @@ def _pretrain_encoder(cfg: DictConfig) -> torch.nn.Module:
         )
     OmegaConf.update(cfg, "encoder", stored, merge=False, force_add=True)
     OmegaConf.update(cfg, "encoder.in_channels", channels, force_add=True)
-    return load_encoder(path)
+    return path
 
 
 def _save_heads(

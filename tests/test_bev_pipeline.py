@@ -105,9 +105,7 @@ def test_baselines_write_their_heads_and_score_with_them(tmp, objective, head, a
 def test_decoder_only_fit_keeps_the_artifact_encoder_frozen(tmp, perception):
     source = perception[0] / "encoder.pt"
     run_dir = tmp / "decoder_only"
-    run(
-        "navlab-pretrain",
-        tmp,
+    overrides = (
         "objective=bev_decoder",
         "data=fpv_bev",
         "encoder=artifact",
@@ -117,8 +115,12 @@ def test_decoder_only_fit_keeps_the_artifact_encoder_frozen(tmp, perception):
         "trainer.max_epochs=-1",
         "data.datamodule.batch_size=8",
         "probe.enabled=false",
+        "resume=auto",
         *BEV,
     )
+    run("navlab-pretrain", tmp, *overrides)
+    # a re-run sweep job finds the fit finished (its config holds the artifact's encoder)
+    assert f"finished already: {run_dir}" in run("navlab-pretrain", tmp, *overrides)
     before, after = read_artifact(source), read_artifact(run_dir / "encoder.pt")
     assert after["config"] == before["config"]
     for name, weight in before["state_dict"].items():
