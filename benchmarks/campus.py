@@ -10,9 +10,10 @@ images ``cv2.imwrite`` (JPEG encode + write) of each BGR array, for compressed o
 ``cv2.imdecode`` + ``cv2.imwrite``. Ingest keeps a CompressedImage's JPEG bytes as they are, so
 on compressed bags it has no decode/encode to do and may beat the reference. The issue asks
 ingest to stay within 2x of the reference. Each bag also costs ingest a fixed start-up (rosbags
-opening it and generating its deserialisers, ~50 ms here, once per bag), which the two raw lengths separate
-from the per-message cost. Ingest encodes on :data:`WORKERS` threads while it reads the bag
-(its default); the single-threaded ingest is timed too. OpenCV's own JPEG encode is one thread.
+opening it and generating its deserialisers, ~50 ms here, once per bag), which the two raw
+lengths separate from the per-message cost. Ingest encodes on :data:`WORKERS` threads while it
+reads the bag (its default); the single-threaded ingest is timed too. OpenCV's own JPEG encode is
+one thread.
 
 Peak memory is the resident set high-water mark (``VmHWM``) of a fresh process that ingests
 one bag, for the raw bag of :data:`SECONDS` and of :data:`LONG` times as many seconds, beside
