@@ -120,19 +120,17 @@ def image_to_jpeg(msg: Any, quality: int = 95) -> bytes:
     return encode_jpeg(image_payload(msg), quality)
 
 
-class _ImageWriter:
-    """Encodes and writes images on worker threads (cv2 releases the GIL), so the encode overlaps
-    the bag read; at most ``2 * workers`` images wait, which bounds memory. A worker's error is
-    raised by :meth:`submit` or :meth:`close` as an :class:`IngestError` naming its bag and topic.
+class _Writers:
+    """Runs file writes (JPEG encodes, scan conversions) on worker threads (cv2 and file I/O
+    release the GIL), so they overlap the bag read; at most ``2 * workers`` wait, which bounds
+    memory. A worker's error is raised by :meth:`submit` or :meth:`close` as an
+    :class:`IngestError` naming its bag and topic.
     """
 
-    def __init__(self, workers: int, quality: int) -> None:
-        self.quality, self.limit = quality, 2 * workers
-        self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="ingest-jpeg")
+    def __init__(self, workers: int) -> None:
+        self.limit = 2 * workers
+        self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="ingest-write")
         self.pending: deque[tuple[Future, str]] = deque()
-
-    def _write(self, payload: bytes | RawPixels, path: Path) -> None:
-        path.write_bytes(encode_jpeg(payload, self.quality))
 
     def _wait_oldest(self) -> None:
         future, where = self.pending.popleft()
@@ -140,19 +138,29 @@ class _ImageWriter:
         if err is not None:
             raise IngestError(f"{where}: {type(err).__name__}: {err}") from err
 
-    def submit(self, payload: bytes | RawPixels, path: Path, where: str) -> None:
-        """Queues one image; ``where`` (bag and topic) names it in errors."""
+    def submit(self, where: str, write: Callable[..., None], *args: Any) -> None:
+        """Queues ``write(*args)``; ``where`` (bag and topic) names it in errors."""
         while len(self.pending) >= self.limit:
             self._wait_oldest()
-        self.pending.append((self.pool.submit(self._write, payload, path), where))
+        self.pending.append((self.pool.submit(write, *args), where))
 
     def close(self) -> None:
-        """Waits for every queued image; raises the first error."""
+        """Waits for every queued write; raises the first error."""
         try:
             while self.pending:
                 self._wait_oldest()
         finally:
             self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _write_jpeg(path: Path, payload: bytes | RawPixels, quality: int) -> None:
+    path.write_bytes(encode_jpeg(payload, quality))
+
+
+def _write_scan(path: Path, msg: Any) -> None:
+    points = cloud_to_array(msg)
+    with open(path, "wb") as f:
+        np.save(f, points)
 
 
 class RawPixels(NamedTuple):
@@ -477,13 +485,14 @@ def ingest(
         info_json: dict[str, dict[str, Any]] = {}
         images_dir, scans_dir = out / "images", out / "scans"
 
-        writer = _ImageWriter(workers, jpeg_quality)
+        writer = _Writers(workers)
         reading: list[Path] = []  # the bag being read, for the writer's errors
 
         def on_image(cam: int) -> Callable[[Any], None]:
             def handle(msg: Any) -> None:
                 path = images_dir / f"cam{cam}-{stamp_ns(msg)}.jpg"
-                writer.submit(image_payload(msg), path, f"{reading[-1]}: topic {cams[cam]!r}")
+                where = f"{reading[-1]}: topic {cams[cam]!r}"
+                writer.submit(where, _write_jpeg, path, image_payload(msg), jpeg_quality)
                 counts["images"][cam] += 1
 
             return handle
@@ -495,9 +504,8 @@ def ingest(
             return handle
 
         def on_scan(msg: Any) -> None:
-            points = cloud_to_array(msg)
-            with open(scans_dir / f"{stamp_ns(msg)}.npy", "wb") as f:
-                np.save(f, points)
+            path = scans_dir / f"{stamp_ns(msg)}.npy"
+            writer.submit(f"{reading[-1]}: topic {lidar!r}", _write_scan, path, msg)
             counts["scans"] += 1
 
         def on_pose(msg: Any) -> None:
