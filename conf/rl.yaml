@@ -14,6 +14,9 @@ defaults:
   - encoder@encoder.arch: nature_cnn   # encoder=e2e's architecture
   # ASC/TSC (thesis eqs. 2.7-2.8) on the frozen embeddings: none | asc | tsc | asc_tsc
   - robustness: none
+  # metrics.csv is always written; logger=tensorboard|wandb (conf/logger/, as navlab-pretrain's)
+  # also sends its rows to the dashboards, at step frames. logger=csv adds nothing here.
+  - logger: csv
   - hydra: default
   - _self_
 
@@ -25,8 +28,9 @@ encoder:
     in_channels: ${env.channels}
 seed: 0
 # Run tags: what a sweep's figure groups its runs by (navlab-figure figure=curves, group_by
-# tags.method); recorded in config.yaml and manifest.json. (navlab-rl writes metrics.csv only;
-# navlab-pretrain's logger=wandb|tensorboard also carry them to the dashboards.)
+# tags.method); recorded in config.yaml and manifest.json. logger=wandb groups a sweep's runs by
+# tags.figure (task_name when null) and tags each run figure:<..> method:<..> task:<..> seed:<..>;
+# logger=tensorboard names the run <figure>-<method>-<task>-s<seed> (conf/pretrain.yaml).
 # Set them per sweep: navlab-rl -m tags.figure=fig3_3 tags.method=vep tags.task=Phoenix seed=0,1
 tags:
   figure: null   # the thesis figure or table the run belongs to, e.g. fig3_3

@@ -845,6 +845,48 @@ def _rl_env(
         raise
 
 
+def _finish_loggers(loggers: list, status: str) -> None:
+    """Finalizes the dashboards' loggers with ``status`` (``success`` or ``failed``); a W&B run
+    is finished too (Lightning leaves it open), so its record is complete when navlab-rl ends.
+    """
+    from lightning.pytorch.loggers import WandbLogger
+
+    for logger in loggers:
+        logger.finalize(status)
+        if isinstance(logger, WandbLogger):
+            logger.experiment.finish(exit_code=0 if status == "success" else 1)
+
+
+def _rl_loggers(cfg: DictConfig, config: dict, resumed_frames: int | None) -> list:
+    """The dashboards' Lightning loggers of ``cfg.logger`` (conf/logger/), hyperparameters logged.
+
+    The ``csv`` node is left out: navlab-rl writes its own metrics.csv (``train_ppo``). A
+    resumed run logs again the steps after its checkpoint that the interrupted run had logged:
+    TensorBoard (the same run directory) hides the interrupted run's ones (``purge_step``); W&B
+    starts a new run of the same name, group and tags, from the checkpoint's next step.
+
+    Args:
+        cfg: navlab-rl's config.
+        config: ``cfg`` resolved, the hyperparameters the dashboards show.
+        resumed_frames: the frames of the checkpoint a resumed run continues from; None: a new
+            run.
+
+    Returns:
+        The loggers ``train_ppo`` sends each metrics.csv row to.
+    """
+    from hydra.utils import instantiate
+
+    purge = {} if resumed_frames is None else {"purge_step": resumed_frames + 1}
+    loggers = [
+        instantiate(node, **(purge if key == "tensorboard" else {}))
+        for key, node in cfg.logger.items()
+        if key != "csv"
+    ]
+    for logger in loggers:
+        logger.log_hyperparams(config)
+    return loggers
+
+
 @hydra.main(version_base="1.3", config_path=CONF, config_name="rl")
 @_reports_errors
 def rl(cfg: DictConfig) -> None:
@@ -946,17 +988,27 @@ def rl(cfg: DictConfig) -> None:
             eval_env = build(num_envs=e.num_envs, seed=cfg.seed)  # reseeded per evaluation
         if not resume:
             OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
-        summary = train_ppo(
-            env,
-            ppo,
-            run_dir,
-            trunk=trunk,
-            head_hidden=e.head_hidden,
-            eval_env=eval_env,
-            worker_env=worker_env,
-            seed=cfg.seed,
-            resume=resume,
-        )
+        resumed_frames = None
+        if resume:
+            resumed_frames = torch.load(run_dir / LAST_CHECKPOINT, weights_only=True)["frames"]
+        loggers = _rl_loggers(cfg, config, resumed_frames)
+        status = "failed"
+        try:
+            summary = train_ppo(
+                env,
+                ppo,
+                run_dir,
+                trunk=trunk,
+                head_hidden=e.head_hidden,
+                eval_env=eval_env,
+                worker_env=worker_env,
+                seed=cfg.seed,
+                resume=resume,
+                loggers=loggers,
+            )
+            status = "success"
+        finally:
+            _finish_loggers(loggers, status)
     finally:
         env.close(raise_if_closed=False)
         if eval_env is not None:

@@ -7,7 +7,9 @@
 # have no BEV head, so a decoder-only fit on each frozen encoder (objective=bev_decoder) gives them
 # one. The real-world success rates of the figure have no stand-in here.
 # Each navlab-eval job writes classes_<split>.json/.md: one table per (encoder, split, seed).
-# No navlab-figure stage: figure=curves reads metrics CSVs, not these tables (see the report).
+# The figure stage (figure=tables) averages them over seeds: a table per score, a row per
+# encoder, a column per split (mean ± 95% CI, n), with report.md listing the missing runs; the
+# heads an encoder lacks (TCN/Random: no classifier) are listed there, not guessed.
 #   navlab-sweep fig2_5 [scale=thesis] ['seeds=[0,1,2]'] [-- hydra/launcher=joblib]
 figure: fig2_5
 out: outputs/sweeps/${figure}
@@ -71,6 +73,19 @@ stages:
       - paths.data_dir=${out}/data
       - +tags.figure=${figure}
       - +tags.task=\${split}
+  figure:
+    command: navlab-figure
+    overrides:
+      - figure=tables
+      - runs=${out}/eval
+      - figure.file=classes_*.json
+      - figure.values: [anchor_accuracy.mean, prototype_accuracy.mean, classifier_accuracy.mean,
+                        reconstruction.iou, reconstruction.mse, reconstruction.ce]
+      - figure.panel_by: [tags.task]
+      - figure.methods: ${methods}
+      - figure.seeds: ${seeds}
+      - figure.panels: ${splits}
+      - figure.title="Fig. 2.5 road-class accuracy and BEV reconstruction, frozen encoders"
 scales:
   # Nature-CNN on 3,000-frame splits, 300 steps: ~55 s per pretraining or decoder fit (README's
   # measurement at these sizes, 2 cores); the recording and the eval jobs: not measured.

@@ -7,7 +7,8 @@
 # the table needs. The thesis's lower table is a real robot sequence; here sequences.corrupt
 # replaces that share of frames by noise (a glitching camera), where TSC should reject them.
 # Each navlab-eval job writes sequences_heldout.json/.md: one table per (encoder, corruption, seed).
-# No navlab-figure stage: figure=curves reads metrics CSVs, not these tables (see the report).
+# The figure stage (figure=tables) averages them over seeds: per mode a table of ACC, MSE, CE
+# (the mean over the test sequences), a row per encoder, a column per corruption.
 #   navlab-sweep fig2_6 [scale=thesis] ['seeds=[0,1,2]'] [-- hydra/launcher=joblib]
 figure: fig2_6
 out: outputs/sweeps/${figure}
@@ -80,6 +81,29 @@ stages:
       - paths.data_dir=${out}/data
       - +tags.figure=${figure}
       - +tags.task=heldout-c\${sequences.corrupt}
+  figure:
+    command: navlab-figure
+    overrides:
+      - figure=tables
+      - runs=${out}/eval
+      - figure.file=sequences_heldout.json
+      - figure.values:
+          - "rows.mode:perception.mean.acc"
+          - "rows.mode:asc.mean.acc"
+          - "rows.mode:tsc.mean.acc"
+          - "rows.mode:asc_tsc.mean.acc"
+          - "rows.mode:perception.mean.mse"
+          - "rows.mode:asc.mean.mse"
+          - "rows.mode:tsc.mean.mse"
+          - "rows.mode:asc_tsc.mean.mse"
+          - "rows.mode:perception.mean.ce"
+          - "rows.mode:asc.mean.ce"
+          - "rows.mode:tsc.mean.ce"
+          - "rows.mode:asc_tsc.mean.ce"
+      - figure.panel_by: [tags.task]
+      - figure.methods: ${methods}
+      - figure.seeds: ${seeds}
+      - figure.title="Fig. 2.6 ASC / TSC ablation over test sequences"
 scales:
   # Nature-CNN on 3,000-frame splits, 300 steps: ~55 s per pretraining or decoder fit (README's
   # measurement at these sizes, 2 cores); the memory model (300 steps of 16 windows of 32), the

@@ -6,8 +6,8 @@
 # (bev=ground_truth) as the planner's upper bound. TCN, Random and CLIP have no BEV head: a
 # decoder-only fit on each frozen encoder (objective=bev_decoder) gives them the one planning uses.
 # Planning runs on the held-out towns 100 and 101 (navlab's choice); each job writes metrics.json
-# (success_rate, collision_rate, mean_reward, plan_ms), which figure=curves cannot read (see the
-# report): the figure stage draws the PPO curves only.
+# (success_rate, collision_rate, mean_reward, plan_ms): the figure stage draws the PPO curves,
+# figure/plan tabulates the planning numbers per encoder (mean ± 95% CI over seeds, n).
 #   navlab-sweep fig2_8 [scale=thesis] ['seeds=[0,1,2]'] [-- hydra/launcher=joblib]
 figure: fig2_8
 out: outputs/sweeps/${figure}
@@ -15,6 +15,7 @@ scale: cpu
 seeds: [0, 1]
 encoders: [bev_cr, vae, tcn, random]   # pretraining objectives (CLIP-RN50 is not one)
 methods: ${encoders}                   # the figure's curves
+plan_methods: [bev_cr, vae, tcn, random, ground_truth]   # the planning table's rows
 own_decoder: [bev_cr, vae]             # their runs hold decoder.pt
 decoder_fits: [tcn, random]
 plan_towns: [100, 101]
@@ -127,6 +128,16 @@ stages:
       - figure.methods: ${methods}
       - figure.seeds: ${seeds}
       - figure.title="Fig. 2.8 point-goal navigation, frozen encoders"
+  figure/plan:
+    command: navlab-figure
+    overrides:
+      - figure=tables
+      - runs=${out}/plan
+      - figure.file=metrics.json
+      - figure.values: [success_rate, collision_rate, mean_reward, plan_ms]
+      - figure.methods: ${plan_methods}
+      - figure.seeds: ${seeds}
+      - figure.title="Fig. 2.8 A* planning on each encoder's BEV"
 scales:
   # Nature-CNN on 3,000-frame splits, 300 steps: ~55 s per pretraining or decoder fit (README's
   # measurement at these sizes, 2 cores); PPO (ppo=cpu) 20,480 frames in 8 envs of the training
@@ -144,6 +155,7 @@ scales:
   thesis:
     values:
       methods: [bev_cr, vae, tcn, random, clip_rn50]
+      plan_methods: [bev_cr, vae, tcn, random, clip_rn50, ground_truth]
     data: [data.frames_per_split=140000]
     pretrain: [encoder=resnet50, "encoder.weights_path=\\${oc.env:NAVLAB_RESNET50,null}",
                trainer=gpu, trainer.max_epochs=1]

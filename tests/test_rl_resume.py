@@ -185,7 +185,8 @@ def test_resume_refuses_changed_settings_and_a_new_run_refuses_the_dir(artifact,
     line = out.stderr.strip().splitlines()[-1]
     assert line.startswith("navlab-rl: error: resume: this command's settings differ from the run")
     assert "env.game: <unset> -> Pong" in line and "ppo.lr: <unset> -> 0.00025" in line
-    assert "seed: " not in line and "resume: " not in line.removeprefix("navlab-rl: error: resume:")
+    changed = [entry.split("): ")[-1] for entry in line.split("; ")]  # "key: old -> new"
+    assert not any(c.startswith(("seed: ", "resume: ")) for c in changed), changed
     # Without resume=, the run directory is not overwritten.
     out = run_cli("navlab-rl", *_args(artifact, run))
     assert out.returncode == 2
@@ -320,3 +321,7 @@ def test_config_changes_name_every_differing_key_but_resume_and_output_dir():
     command = {"a": {"b": 1, "c": 3}, "resume": "/x", "paths": {"output_dir": "y"}, "d": [1]}
     assert config_changes(run, command) == ["a.c: 2 -> 3", "d: <unset> -> [1]", "e: {} -> <unset>"]
     assert config_changes(run, run) == []
+    # the dashboards may change on resume: nothing under logger counts
+    dashboards = {**run, "logger": {"tensorboard": {"save_dir": "x"}}}
+    assert config_changes(run, dashboards) == []
+    assert config_changes(dashboards, {**run, "logger": {}}) == []

@@ -185,6 +185,35 @@ def _curve(
     return xs[order[last]], smoothed[order[last]]
 
 
+def run_identity(
+    run_dir: str | Path, *, group_by: Sequence[str], panel_by: Sequence[str] = ()
+) -> Run:
+    """A run's group, panel, seed and overrides, read from its Hydra files, nothing logged.
+
+    Args:
+        run_dir: a directory holding ``.hydra/config.yaml``.
+        group_by: keys tried in order for the run's group.
+        panel_by: keys tried in order for the run's panel; empty: one panel.
+
+    Returns:
+        The run; ``problem`` says why it cannot count (no manifest.json, no group, no panel).
+    """
+    run_dir = Path(run_dir)
+    config = _config(run_dir)
+    seed = OmegaConf.select(config, "seed", throw_on_resolution_failure=False)
+    choices = _choices(run_dir)
+    group = _group(config, choices, group_by)
+    panel = _group(config, choices, panel_by) if panel_by else ""
+    run = Run(run_dir, group, panel, seed, _overrides(run_dir))
+    if not (run_dir / "manifest.json").is_file():
+        run.problem = "no manifest.json: the run failed or did not finish"
+    elif run.group is None:
+        run.problem = f"no group: it sets none of {list(group_by)}"
+    elif run.panel is None:
+        run.problem = f"no panel: it sets none of {list(panel_by)}"
+    return run
+
+
 def read_run(
     run_dir: str | Path,
     *,
@@ -212,20 +241,9 @@ def read_run(
         The run; ``problem`` says why it cannot count, if so.
     """
     run_dir = Path(run_dir)
-    config = _config(run_dir)
-    seed = OmegaConf.select(config, "seed", throw_on_resolution_failure=False)
-    choices = _choices(run_dir)
-    group = _group(config, choices, group_by)
-    panel = _group(config, choices, panel_by) if panel_by else ""
-    run = Run(run_dir, group, panel, seed, _overrides(run_dir))
+    run = run_identity(run_dir, group_by=group_by, panel_by=panel_by)
     path = next((run_dir / f for f in metrics_files if (run_dir / f).is_file()), None)
-    if not (run_dir / "manifest.json").is_file():
-        run.problem = "no manifest.json: the run failed or did not finish"
-    elif run.group is None:
-        run.problem = f"no group: it sets none of {list(group_by)}"
-    elif run.panel is None:
-        run.problem = f"no panel: it sets none of {list(panel_by)}"
-    elif path is None:
+    if run.problem is None and path is None:
         run.problem = f"no metrics file (looked for {', '.join(metrics_files)})"
     if run.problem is not None:
         return run
@@ -351,15 +369,31 @@ def aggregate_runs(
         for name in _order({r.group for r in here}, methods):
             members = sorted((r for r in here if r.group == name), key=lambda r: str(r.seed))
             groups.append(Group(name, panel, members, *mean_curve(members, confidence)))
+    return Aggregate(groups, runs, missing_runs(runs, root, methods, seeds, panels))
+
+
+def missing_runs(
+    runs: Sequence[Run],
+    root: str | Path,
+    methods: Sequence[str] | None,
+    seeds: Sequence[int] | None,
+    panels: Sequence[str] | None,
+) -> list[str]:
+    """One line per expected (panel, method, seed) that no run (counted or not) has.
+
+    Args:
+        runs: every run found.
+        root: the directory searched, for the message.
+        methods, seeds, panels: as :func:`aggregate_runs` (panels None: the panels found).
+    """
     have = {(r.panel, r.group, str(r.seed)) for r in runs}
-    missing = [
+    return [
         f"{f'{p} ' if p else ''}{m} seed {s}: no run below {root}"
         for p in (panels or _order({r.panel for r in runs if r.panel is not None}, None))
         for m in methods or ()
         for s in seeds or ()
         if (str(p), str(m), str(s)) not in have
     ]
-    return Aggregate(groups, runs, missing)
 
 
 def _number(value: float) -> str:

@@ -28,10 +28,10 @@ import csv
 import logging
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -54,6 +54,9 @@ from navlab.rl.networks import (
     value_network,
 )
 from navlab.storage.atomic import atomic_open
+
+if TYPE_CHECKING:
+    from lightning.pytorch.loggers import Logger
 
 log = logging.getLogger(__name__)
 
@@ -272,6 +275,18 @@ class _MetricsCSV:
         self._file.close()
 
 
+def log_row(logger: Logger, row: Mapping[str, float | int | str]) -> None:
+    """Sends a metrics.csv row to a Lightning logger at step ``row["frames"]``.
+
+    Args:
+        logger: e.g. a TensorBoard or W&B logger.
+        row: a row of ``COLUMNS``; its empty cells (no evaluation, no finished game) are left
+            out, and ``frames`` is the step, not a metric.
+    """
+    values = {k: float(v) for k, v in row.items() if v != "" and k != "frames"}
+    logger.log_metrics(values, step=int(row["frames"]))
+
+
 # What a checkpoint holds beyond the weights and the optimiser, so a run can continue from it.
 COUNTERS = ("frames", "iteration", "wall_s", "train_s")
 
@@ -482,6 +497,7 @@ def train_ppo(
     worker_env: Callable[[], EnvBase] | None = None,
     seed: int = 0,
     resume: bool = False,
+    loggers: Sequence[Logger] = (),
 ) -> dict[str, object]:
     """Trains linear policy and value heads (and ``trunk``, if given) with clipped PPO.
 
@@ -510,6 +526,9 @@ def train_ppo(
         seed: the run's seed: the games of the iterations after iteration i (0 at the start,
             then each checkpoint or resume) start from ``derive_seed(seed, TRAIN_STREAM, i)``.
         resume: continue from ``run_dir/checkpoints/last.pt`` instead of starting anew.
+        loggers: Lightning loggers (TensorBoard, W&B) that get each metrics.csv row too
+            (:func:`log_row`, at step ``frames``); the caller logs the hyperparameters and
+            finalizes them.
 
     Returns:
         A summary: the derived sizes, frames trained on, wall-clock and training seconds, mean
@@ -627,6 +646,8 @@ def train_ppo(
             row["wall_s"] = round(clocks["wall_s"], 3)
             row["train/fps"] = round(frames / clocks["train_s"], 1)
             metrics.write(row)
+            for logger in loggers:
+                log_row(logger, row)
             evaluated = ""
             if "eval/episodes" in row:
                 mean = f"{last_eval:g}" if row["eval/episodes"] else "-"

@@ -10,6 +10,8 @@ from typing import Any
 LAST_CHECKPOINT = Path("checkpoints") / "last.ckpt"  # navlab-pretrain's (Lightning's)
 # Keys that may differ between a run and the command resuming it.
 RESUME_KEYS = ("resume", "paths.output_dir")
+# ... and every key under these nodes: the dashboards (logger=) may change, the training does not.
+RESUME_NODES = ("logger",)
 AUTO = "auto"  # resume=auto: continue this command's own run directory if it has a checkpoint
 
 
@@ -91,12 +93,14 @@ def config_changes(run: Mapping[str, Any], command: Mapping[str, Any]) -> list[s
 
     Returns:
         ``"key: <run value> -> <command value>"`` lines, sorted; empty when they match apart
-        from ``RESUME_KEYS``.
+        from ``RESUME_KEYS`` and the keys under ``RESUME_NODES``.
     """
     old, new = _flatten(run), _flatten(command)
     missing = object()
     return [
         f"{key}: {old.get(key, '<unset>')} -> {new.get(key, '<unset>')}"
         for key in sorted(old.keys() | new.keys())
-        if key not in RESUME_KEYS and old.get(key, missing) != new.get(key, missing)
+        if key not in RESUME_KEYS
+        and key.split(".", 1)[0] not in RESUME_NODES
+        and old.get(key, missing) != new.get(key, missing)
     ]

@@ -87,7 +87,11 @@ def wandb_logger(
 
 
 def tensorboard_logger(
-    *, save_dir: str | Path, tags: Mapping[str, Any] | None = None, task_name: str = "run"
+    *,
+    save_dir: str | Path,
+    tags: Mapping[str, Any] | None = None,
+    task_name: str = "run",
+    purge_step: int | None = None,
 ) -> TensorBoardLogger:
     """Builds a TensorBoard logger writing under ``save_dir/tensorboard/<run name>``.
 
@@ -97,6 +101,9 @@ def tensorboard_logger(
         save_dir: the run directory.
         tags: the run's tags.
         task_name: the name's stem of an untagged run.
+        purge_step: for a resumed run, the step after its checkpoint's: TensorBoard hides the
+            events from it on that the interrupted run wrote (``SummaryWriter(purge_step=...)``);
+            None: keep all.
 
     Returns:
         The Lightning logger.
@@ -106,4 +113,5 @@ def tensorboard_logger(
         name="tensorboard",
         version=run_name(tags, task_name),
         default_hp_metric=False,
+        **({} if purge_step is None else {"purge_step": purge_step}),
     )
