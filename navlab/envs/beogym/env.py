@@ -23,7 +23,7 @@ from navlab.envs.beogym.motion import BodyPose, TerrainMotion, intrinsics
 from navlab.envs.beogym.render import BACKENDS, render
 from navlab.envs.beogym.scene import Scene, SectorData
 from navlab.envs.pointnav.dataset import goal_in_robot_frame
-from navlab.envs.pointnav.env import ACTION_MODES, DISCRETE_ACTIONS, command
+from navlab.envs.pointnav.env import DISCRETE_ACTIONS, check_modes, command
 from navlab.envs.pointnav.robot import DiffDrive, camera_due
 
 BENCHMARK_SIZE = (1280, 720)  # Fig. 5.1's frame (width, height): fpv_size=[1280, 720]
@@ -124,13 +124,7 @@ class BeoGymEnv(Env[dict, np.ndarray]):
         prefetch: bool = True,
         render_mode: str | None = None,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"BeoGymEnv: render_mode must be None or one of "
-                f"{self.metadata['render_modes']}, got {render_mode!r}"
-            )
-        if actions not in ACTION_MODES:
-            raise ValueError(f"BeoGymEnv: actions must be one of {ACTION_MODES}, got {actions!r}")
+        check_modes(self, render_mode, actions)
         if backend not in BACKENDS:
             raise ValueError(
                 f"BeoGymEnv: backend must be one of {sorted(BACKENDS)}, got {backend!r}"

@@ -68,6 +68,16 @@ def action_to_velocity(robot: DiffDrive, throttle: float, steer: float) -> tuple
     return (throttle + 1.0) / 2.0 * robot.max_linear, steer * robot.max_angular
 
 
+def check_modes(env: Any, render_mode: str | None, actions: str) -> None:
+    """Checks a PointNav or BeoGym env's ``render_mode`` and ``actions`` arguments; errors name
+    the env's class."""
+    name, modes = type(env).__name__, env.metadata["render_modes"]
+    if render_mode is not None and render_mode not in modes:
+        raise ValueError(f"{name}: render_mode must be None or one of {modes}, got {render_mode!r}")
+    if actions not in ACTION_MODES:
+        raise ValueError(f"{name}: actions must be one of {ACTION_MODES}, got {actions!r}")
+
+
 def command(env: Any, action: np.ndarray | int) -> tuple[float, float]:
     """The (v, omega) an action commands in ``env`` (PointNav or BeoGym: ``env.actions``,
     ``env.action_space``, ``env.robot``); bad actions are errors naming the env's class.
@@ -210,13 +220,7 @@ class PointNavEnv(Env[dict, np.ndarray]):
         render_mode: str | None = None,
         render_bev: bool = False,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"PointNavEnv: render_mode must be None or one of "
-                f"{self.metadata['render_modes']}, got {render_mode!r}"
-            )
-        if actions not in ACTION_MODES:
-            raise ValueError(f"PointNavEnv: actions must be one of {ACTION_MODES}, got {actions!r}")
+        check_modes(self, render_mode, actions)
         if goal_target not in GOAL_TARGETS:
             raise ValueError(
                 f"PointNavEnv: goal_target must be one of {GOAL_TARGETS}, got {goal_target!r}"
