@@ -217,7 +217,7 @@ def beogym_render(tmp: Path) -> dict:
             np.mean([(s["in_cells"] - s["scanned"]) / n for s in stats])
         )
         row["projected_fraction"] = float(np.mean([s["projected"] / n for s in stats]))
-        row["tile_pairs"] = float(np.mean([s["tile_pairs"] for s in stats]))
+        row["spans"] = float(np.mean([s["spans"] for s in stats]))
         row["cpu_fps"] = _fps(
             lambda v, scene=scene: render_cpu(scene, v, K, WIDTH, HEIGHT, background=bg),
             views,

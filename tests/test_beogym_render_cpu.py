@@ -5,10 +5,10 @@ import pytest
 
 from navlab.envs.beogym import Gaussians, render, render_reference
 from navlab.envs.beogym.render import MIN_ALPHA
-from navlab.envs.beogym.render_cpu import _exp, prepare, prepared, render_cpu, render_cpu_stats
+from navlab.envs.beogym.render_cpu import _exp16, prepare, prepared, render_cpu, render_cpu_stats
 
 K = np.array([[30.0, 0.0, 20.0], [0.0, 28.0, 15.0], [0.0, 0.0, 1.0]])
-W, H = 40, 30  # three tile columns, the last one partial
+W, H = 40, 31  # five spans a row pair; the last row pair half outside the image
 
 
 def _random_scene(seed, n, degree, depth=(-4.0, 30.0)):
@@ -146,12 +146,13 @@ def test_bad_camera_and_cell_size_are_rejected():
         prepare(g, cell_size=0.0)
 
 
-def test_fast_exp_is_close_where_alpha_counts_and_negligible_below():
-    x = np.linspace(-6.0, 0.0, 2001, dtype=np.float32)
-    approx = np.array([_exp(v) for v in x], dtype=np.float64)
-    np.testing.assert_allclose(approx, np.exp(x.astype(np.float64)), rtol=1e-4)
-    # Below the clamp, even an opaque Gaussian stays under the alpha threshold.
-    assert max(_exp(np.float32(v)) for v in (-6.5, -30.0, -1e30)) < MIN_ALPHA
+def test_fast_exp_is_close_wherever_alpha_counts():
+    # Powers at which even an opaque Gaussian reaches the alpha threshold; below them nothing
+    # is drawn, whatever the polynomial gives.
+    x = np.linspace(np.log(MIN_ALPHA), 0.0, 2001)
+    approx = np.array([_exp16(np.float32(v / 16)) for v in x], dtype=np.float64)
+    np.testing.assert_allclose(approx, np.exp(x), rtol=5e-4, atol=0)
+    assert approx[-1] == 1.0  # an opaque centre keeps alpha 0.99
 
 
 @pytest.mark.parametrize("size", [(1, 1), (17, 33)])

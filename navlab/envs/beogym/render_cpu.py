@@ -3,9 +3,9 @@
 It follows the rules of :func:`~navlab.envs.beogym.render.render_reference` (projection with the
 frustum-clamped Jacobian, +0.3 blur, footprint square of half-width ceil(3 sqrt(lambda_max)),
 alpha, skip and stop thresholds, background times the remaining transmittance). Depths and the
-culling tests are float64; 2D covariances, footprints and compositing are float32, and alpha's
-exp is a polynomial within 6e-5 relative, so the two agree to ~100 dB PSNR rather than bit for
-bit. Per view, on the calling thread:
+culling tests are float64; 2D covariances, footprints, SH and compositing are float32, and
+alpha's exp is a polynomial within 1e-2 relative where alpha >= 1/255 (5e-5 absolute), so the
+two agree to ~80 dB PSNR rather than bit for bit. Per view, on the calling thread:
 
 1. cull whole grid cells whose box, grown by its Gaussians' 3-sigma extent, cannot put a footprint
    square on the image (a bound that never culls a Gaussian the reference would draw);
@@ -16,10 +16,12 @@ bit. Per view, on the calling thread:
    frustum tests, then the footprints; those whose rect meets live pixels get their SH colour;
 4. sort them front to back: an LSD radix sort of the float32 depth bits, then runs of equal keys
    by float64 depth and scene index, the order of the reference's stable argsort;
-5. bin them into 16 x 16 pixel tiles in that order, so every tile's list is sorted already;
-6. composite each tile front to back a tile row (16 pixels, one vector) at a time, pixels
-   outside the Gaussian's rect taking alpha 0; skip rows, and leave tiles, whose pixels have all
-   stopped.
+5. composite them in that order straight into the image, whose two rows of each row pair are
+   interleaved so that :data:`SPAN` columns of a pair are one 16-lane vector: each Gaussian's
+   rect is covered by such spans, pixels outside the rect or below the alpha threshold taking
+   alpha 0. Every front-to-back order of the whole image is every pixel's order, so no tiles
+   are needed; the stopped-pixel table is brought up to date every few thousand spans, and
+   Gaussians, and row pairs of them, that would only meet stopped pixels are skipped.
 """
 
 from __future__ import annotations
@@ -48,7 +50,14 @@ from navlab.envs.beogym.render import (
 )
 
 CELL_SIZE = 4.0  # metres: a 100 m street scene is ~2500 cells, a few hundred Gaussians each
-TILE = 16
+SPAN = 8  # columns of a row pair composited as one vector
+# _composite brings the stopped-pixel table up to date (O(pixels)) after image pixels / this many
+# spans (each 16 pixels of work), so that Gaussians, and row pairs of them, behind pixels stopped
+# earlier in the same slab are skipped.
+_REFRESH_PIXELS_PER_SPAN = 2
+# Column and row offset of each pixel of a span within it (the two rows interleaved).
+_SPAN_COL = np.repeat(np.arange(SPAN, dtype=np.float32), 2)
+_SPAN_ROW = np.tile(np.array([0.0, 1.0], dtype=np.float32), SPAN)
 # Pixels that bound ceil(3 sqrt(lambda + 0.3)) - 3 sqrt(lambda): 3 sqrt(0.3) + 1 for the ceil,
 # plus slack for rounding.
 _BLUR_MARGIN_PX = 3.0 * math.sqrt(COV2D_BLUR) + 1.05
@@ -61,11 +70,20 @@ _RADIX_BITS = 11
 _RADIX_MASK = (1 << _RADIX_BITS) - 1
 
 _F_HALF = np.float32(0.5)
+_F_SH_C0, _F_SH_C1 = np.float32(SH_C0), np.float32(SH_C1)
+_F_SH_C2 = tuple(np.float32(c) for c in SH_C2)
+_F_SH_C3 = tuple(np.float32(c) for c in SH_C3)
+_F_16TH = np.float32(1 / 16)
 _F_ONE = np.float32(1.0)
 _F_MAX_ALPHA = np.float32(MAX_ALPHA)
-_F_MIN_ALPHA = np.float32(MIN_ALPHA)
 _F_MIN_T = np.float32(MIN_TRANSMITTANCE)
-_F_SIXTH, _F_24TH, _F_120TH = np.float32(1 / 6), np.float32(1 / 24), np.float32(1 / 120)
+# exp(z) on [log(1/255) / 16, 0], where even an opaque Gaussian's alpha counts: 1 + z q(z), q the
+# quadratic through (exp(z) - 1) / z at three Chebyshev nodes; exact at 0 (an opaque centre keeps
+# alpha 0.99) and within 4e-4 relative elsewhere after the four squarings of _exp16 (2e-5 absolute).
+_EXP_NODES = math.log(MIN_ALPHA) / 32 * (1 - np.cos((2 * np.arange(3) + 1) * math.pi / 6))
+_EXP_C3, _EXP_C2, _EXP_C1 = np.polyfit(_EXP_NODES, np.expm1(_EXP_NODES) / _EXP_NODES, 2).astype(
+    np.float32
+)
 # Depth slabs (metres) composited in turn, so that Gaussians and whole cells behind pixels that
 # have stopped are never projected.
 SLAB_EDGES = (NEAR_PLANE, 3.0, 6.0, 12.0, 24.0, 48.0, 96.0, math.inf)
@@ -82,7 +100,7 @@ class PreparedScene:
         covs: [6, N] float32 world covariances, rows xx, xy, xz, yy, yz, zz.
         opacities: [N] float32.
         floors: [N] float32 power below which alpha < 1/255: log(1/255 / opacity), less 1e-4.
-        sh: [N, K, 3] float32 SH coefficients.
+        sh: [N, 3, K] float32 SH coefficients, channel by channel.
         index: [N] int64 index of each point in the Gaussians it was prepared from.
         cell_lo: [C, 3] float32 lower corner of each cell's means.
         cell_hi: [C, 3] float32 upper corner of each cell's means.
@@ -152,7 +170,7 @@ def prepare(gaussians: Gaussians, cell_size: float = CELL_SIZE) -> PreparedScene
         covs=np.ascontiguousarray(cov[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]].T, np.float32),
         opacities=opacities,
         floors=(np.log(MIN_ALPHA) - np.log(np.maximum(opacities, 1e-30)) - 1e-4).astype(np.float32),
-        sh=np.ascontiguousarray(g.sh[order]),
+        sh=np.ascontiguousarray(g.sh[order].transpose(0, 2, 1)),
         index=order.astype(np.int64),
         cell_lo=cells(np.minimum, pts[:, :3]),
         cell_hi=cells(np.maximum, pts[:, :3]),
@@ -234,7 +252,7 @@ def render_cpu_stats(
         The image and counts: ``total`` Gaussians, ``in_cells`` (in grid cells inside the view
         frustum), ``scanned`` (in those cells that some depth slab did not find hidden behind
         stopped pixels), ``projected`` (whose footprint square meets pixels not yet stopped) and
-        ``tile_pairs`` (Gaussian-tile pairs binned).
+        ``spans`` (vectors of 2 x SPAN pixels composited).
     """
     viewmat = np.asarray(viewmat, dtype=np.float64)
     K = np.asarray(K, dtype=np.float64)
@@ -259,7 +277,7 @@ def render_cpu_stats(
         int(height),
         bg,
     )
-    names = ("in_cells", "scanned", "projected", "tile_pairs")
+    names = ("in_cells", "scanned", "projected", "spans")
     return image, {"total": len(scene), **{k: int(c) for k, c in zip(names, counts, strict=True)}}
 
 
@@ -357,10 +375,11 @@ def _project(points, covs, opacities, floors, sh, degree, cell_start, cells, z_l
     square meets pixels not stopped yet (``done``: summed-area table of the stopped pixels).
 
     Returns:
-        ``(depth [M] float64, source [M] int64 (column in the prepared scene), params [M, 9]
+        ``(depth [M] float64, source [M] int64 (column in the prepared scene), params [M, 10]
         float32, rects [M, 4] int32 (i0, i1, j0, j1))``. A row of params is u, v, the power's
-        coefficients (power = qa dx^2 + qb dx dy + qc dy^2), opacity and RGB. The rect is the
-        footprint square cut to the box of the ellipse outside which alpha < 1/255.
+        coefficients over 16 (power / 16 = qa dx^2 + qb dx dy + qc dy^2), opacity, RGB and the
+        power over 16 below which alpha < 1/255. The rect is the footprint square cut to the
+        box of the ellipse outside which alpha < 1/255.
     """
     planes, gc, clamp = frustum
     campos = np.zeros(3)
@@ -372,10 +391,11 @@ def _project(points, covs, opacities, floors, sh, degree, cell_start, cells, z_l
         total += cell_start[c + 1] - cell_start[c]
     depth = np.empty(total)
     source = np.empty(total, dtype=np.int64)
-    params = np.empty((total, 9), dtype=np.float32)
+    params = np.empty((total, 10), dtype=np.float32)
     rects = np.empty((total, 4), dtype=np.int32)
     lanes = np.empty(_N_FIELDS * _CHUNK, dtype=np.float32)
     z_lane, ok_lane = np.empty(_CHUNK), np.empty(_CHUNK, dtype=np.bool_)
+    basis = np.empty(16, dtype=np.float32)
     m = 0
     for c in cells:
         for first in range(cell_start[c], cell_start[c + 1], _CHUNK):
@@ -394,13 +414,15 @@ def _project(points, covs, opacities, floors, sh, degree, cell_start, cells, z_l
                     continue
                 n = first + i
                 depth[m], source[m] = z_lane[i], n
-                for f in range(5):
-                    params[m, f] = lanes[(_U + f) * _CHUNK + i]
+                params[m, 0], params[m, 1] = lanes[_U * _CHUNK + i], lanes[_V * _CHUNK + i]
+                for f in range(3):  # over 16, as _exp16 wants the power
+                    params[m, 2 + f] = lanes[(_QA + f) * _CHUNK + i] * _F_16TH
                 params[m, 5] = opacities[n]
+                params[m, 9] = (floors[n] + np.float32(1e-4)) * _F_16TH
                 d0, d1 = points[0, n] - campos[0], points[1, n] - campos[1]
                 d2 = points[2, n] - campos[2]
                 norm = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)
-                _shade(params, m, sh, n, degree, d0 / norm, d1 / norm, d2 / norm)
+                _shade(params, m, sh, np.uint64(n), degree, d0 / norm, d1 / norm, d2 / norm, basis)
                 rects[m, 0], rects[m, 1], rects[m, 2], rects[m, 3] = i0, i1, j0, j1
                 m += 1
     return depth[:m], source[:m], params[:m], rects[:m]
@@ -566,28 +588,6 @@ def _sort_run(order, lo, hi, depth, tie):
             order[b] = item
 
 
-@njit(cache=True, nogil=True)
-def _bin_tiles(rects, order, n_tx, n_ty):
-    """Tile lists in ``order``: list of tile k is ``items[start[k]:start[k + 1]]``, indices into
-    ``rects``."""
-    start = np.zeros(n_tx * n_ty + 1, dtype=np.int64)
-    for g in order:
-        for ty in range(rects[g, 0] // TILE, rects[g, 1] // TILE + 1):
-            for tx in range(rects[g, 2] // TILE, rects[g, 3] // TILE + 1):
-                start[ty * n_tx + tx + 1] += 1
-    for k in range(n_tx * n_ty):
-        start[k + 1] += start[k]
-    fill = start[:-1].copy()
-    items = np.empty(start[-1], dtype=np.int32)
-    for g in order:
-        for ty in range(rects[g, 0] // TILE, rects[g, 1] // TILE + 1):
-            for tx in range(rects[g, 2] // TILE, rects[g, 3] // TILE + 1):
-                k = ty * n_tx + tx
-                items[fill[k]] = g
-                fill[k] += 1
-    return start, items
-
-
 @njit(cache=True, nogil=True, inline="always")
 def _all_done(done, i0, i1, j0, j1):
     """Whether every pixel of rows i0..i1, columns j0..j1 has stopped (an empty rect has)."""
@@ -598,52 +598,50 @@ def _all_done(done, i0, i1, j0, j1):
 
 
 @njit(cache=True, nogil=True)
-def _update_done(state, n_tx, done):
+def _update_done(state, done):
     """Summed-area table of the stopped pixels (negative transmittance)."""
     for i in range(done.shape[0] - 1):
         acc = 0
         for j in range(done.shape[1] - 1):
-            acc += state[((i // TILE) * n_tx + j // TILE) * TILE + i % TILE, j % TILE] <= 0
+            acc += state[i // 2, 0, 2 * j + i % 2] <= 0
             done[i + 1, j + 1] = done[i, j + 1] + acc
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _shade(params, g, sh, n, degree, d0, d1, d2):
-    """params[g, 6:9] = max(SH . basis(d) + 0.5, 0) for Gaussian ``n`` of the prepared scene,
-    the basis of ``render.sh_basis`` at the unit direction d."""
-    xx, yy, zz = d0 * d0, d1 * d1, d2 * d2
-    for ch in range(3):
-        acc = SH_C0 * sh[n, 0, ch]
-        if degree >= 1:
-            acc += SH_C1 * (-d1 * sh[n, 1, ch] + d2 * sh[n, 2, ch] - d0 * sh[n, 3, ch])
-        if degree >= 2:
-            acc += (
-                SH_C2[0] * d0 * d1 * sh[n, 4, ch]
-                + SH_C2[1] * d1 * d2 * sh[n, 5, ch]
-                + SH_C2[2] * (2 * zz - xx - yy) * sh[n, 6, ch]
-                + SH_C2[3] * d0 * d2 * sh[n, 7, ch]
-                + SH_C2[4] * (xx - yy) * sh[n, 8, ch]
-            )
-        if degree >= 3:
-            acc += (
-                SH_C3[0] * d1 * (3 * xx - yy) * sh[n, 9, ch]
-                + SH_C3[1] * d0 * d1 * d2 * sh[n, 10, ch]
-                + SH_C3[2] * d1 * (4 * zz - xx - yy) * sh[n, 11, ch]
-                + SH_C3[3] * d2 * (2 * zz - 3 * xx - 3 * yy) * sh[n, 12, ch]
-                + SH_C3[4] * d0 * (4 * zz - xx - yy) * sh[n, 13, ch]
-                + SH_C3[5] * d2 * (xx - yy) * sh[n, 14, ch]
-                + SH_C3[6] * d0 * (xx - 3 * yy) * sh[n, 15, ch]
-            )
-        params[g, 6 + ch] = max(acc + 0.5, 0.0)
+@njit(cache=True, nogil=True, fastmath={"contract", "reassoc"})
+def _shade(params, g, sh, n, degree, x, y, z, basis):
+    """params[g, 6:9] = max(SH . basis(d) + 0.5, 0) for Gaussian ``n`` of the prepared scene
+    (``sh`` [N, 3, K]), the basis of ``render.sh_basis`` at the unit direction d = (x, y, z);
+    ``basis``: [16] scratch."""
+    basis[0] = _F_SH_C0
+    if degree >= 1:
+        basis[1], basis[2], basis[3] = -_F_SH_C1 * y, _F_SH_C1 * z, -_F_SH_C1 * x
+    if degree >= 2:
+        xx, yy, zz = x * x, y * y, z * z
+        basis[4], basis[5] = _F_SH_C2[0] * x * y, _F_SH_C2[1] * y * z
+        basis[6], basis[7] = _F_SH_C2[2] * (np.float32(2) * zz - xx - yy), _F_SH_C2[3] * x * z
+        basis[8] = _F_SH_C2[4] * (xx - yy)
+    if degree >= 3:
+        basis[9], basis[10] = _F_SH_C3[0] * y * (np.float32(3) * xx - yy), _F_SH_C3[1] * x * y * z
+        basis[11] = _F_SH_C3[2] * y * (np.float32(4) * zz - xx - yy)
+        basis[12] = _F_SH_C3[3] * z * (np.float32(2) * zz - np.float32(3) * xx - np.float32(3) * yy)
+        basis[13] = _F_SH_C3[4] * x * (np.float32(4) * zz - xx - yy)
+        basis[14] = _F_SH_C3[5] * z * (xx - yy)
+        basis[15] = _F_SH_C3[6] * x * (xx - np.float32(3) * yy)
+    red = green = blue = np.float32(0.0)
+    for k in range((degree + 1) ** 2):
+        red += basis[k] * sh[n, 0, k]
+        green += basis[k] * sh[n, 1, k]
+        blue += basis[k] * sh[n, 2, k]
+    params[g, 6] = max(red + np.float32(0.5), np.float32(0.0))
+    params[g, 7] = max(green + np.float32(0.5), np.float32(0.0))
+    params[g, 8] = max(blue + np.float32(0.5), np.float32(0.0))
 
 
-@njit(cache=True, nogil=True, fastmath={"contract"})
-def _exp(x):
-    """exp(x) of a float32 x <= 0, in plain arithmetic that vectorises: exp(x / 16) by its Taylor
-    series to degree 5, squared four times, which is within 6e-5 relative. x is clamped to
-    >= -6, where alpha = opacity exp(x) < 1/255 whatever the opacity, so it counts for nothing."""
-    z = max(x, np.float32(-6.0)) * np.float32(1.0 / 16.0)
-    p = _F_ONE + z * (_F_ONE + z * (_F_HALF + z * (_F_SIXTH + z * (_F_24TH + z * _F_120TH))))
+@njit(cache=True, nogil=True, fastmath={"contract"}, inline="always")
+def _exp16(z):
+    """exp(16 z) for log(1/255) / 16 <= z <= 0 in plain arithmetic that vectorises: a cubic for
+    exp(z), squared four times; below that range alpha is never drawn, whatever this gives."""
+    p = _F_ONE + z * (_EXP_C1 + z * (_EXP_C2 + z * _EXP_C3))
     p *= p
     p *= p
     p *= p
@@ -651,64 +649,73 @@ def _exp(x):
 
 
 @njit(cache=True, nogil=True, fastmath={"contract"})
-def _composite(params, rects, start, items, n_tx, state, row_left, tile_left, stopped):
-    """Front-to-back compositing of each tile's list into ``state``, continuing from it.
+def _composite(params, rects, order, state, done):
+    """Front-to-back compositing of the Gaussians ``order`` into ``state``, continuing from it.
 
     Args:
         params, rects: the Gaussians, as :func:`_project` gives them.
-        start, items: the tile lists of :func:`_bin_tiles`.
-        n_tx: tiles per image row.
-        state: [tiles * TILE, 4 * TILE] float32: row ``k * TILE + r`` holds row r of tile k,
-            the transmittance of its TILE pixels, then their red, green and blue. A stopped
-            pixel keeps its transmittance negated.
-        row_left: [tiles, TILE] pixels not stopped yet in each tile row.
-        tile_left: [tiles] pixels not stopped yet in each tile.
-        stopped: [TILE] int32 scratch.
+        order: their front-to-back order.
+        state: [ceil(H / 2), 4, 2 * (W + SPAN)] float32: the transmittance, then red, green and
+            blue, of row pair p (image rows 2p, 2p + 1) with the two rows interleaved, so that
+            ``state[p, c, 2 j + r]`` belongs to pixel (2p + r, j). A stopped pixel keeps its
+            transmittance negated; the padding starts stopped.
+        done: the summed-area table of :func:`_update_done`, up to date with ``state``; kept
+            so, roughly: it is refreshed after every ``pixels / _REFRESH_PIXELS_PER_SPAN``
+            spans, and Gaussians or row pairs whose pixels have all stopped are skipped.
 
-    A tile row is a vector: all its pixels are evaluated, and those outside the Gaussian's rect
-    or below the alpha threshold take alpha 0.
+    Returns:
+        How many spans (SPAN columns of a row pair) were evaluated.
+
+    A span is one vector of 2 * SPAN pixels: all are evaluated, and those outside the
+    Gaussian's rect or below the alpha threshold take alpha 0. Each Gaussian's rect is covered by
+    the spans starting at its first column, every SPAN columns, in each row pair it meets.
     """
-    for k in range(len(tile_left)):
-        if tile_left[k] == 0:
+    n_spans = 0
+    since = 0  # spans composited since ``done`` was last brought up to date
+    refresh = (done.shape[0] - 1) * (done.shape[1] - 1) // _REFRESH_PIXELS_PER_SPAN
+    for g in order:
+        i0, i1, j0, j1 = rects[g, 0], rects[g, 1], rects[g, 2], rects[g, 3]
+        if since > refresh:
+            _update_done(state, done)
+            since = 0
+        if _all_done(done, i0, i1, j0, j1):
             continue
-        y0, x0 = (k // n_tx) * TILE, (k % n_tx) * TILE
-        for q in range(start[k], start[k + 1]):
-            g = items[q]
-            r0, r1 = max(rects[g, 0] - y0, 0), min(rects[g, 1] - y0, TILE - 1)
-            l0, l1 = max(rects[g, 2] - x0, 0), min(rects[g, 3] - x0, TILE - 1)
-            u, v = params[g, 0] - np.float32(x0), params[g, 1] - np.float32(y0)
-            qa, qb, qc, opac = params[g, 2], params[g, 3], params[g, 4], params[g, 5]
-            red, green, blue = params[g, 6], params[g, 7], params[g, 8]
-            for r in range(r0, r1 + 1):
-                if row_left[k, r] == 0:
-                    continue
-                row = k * TILE + r
-                dy = np.float32(r) + _F_HALF - v
-                lin, sq = qb * dy, qc * dy * dy
-                for l in range(TILE):
-                    dx = np.float32(l) + _F_HALF - u
-                    alpha = min(_F_MAX_ALPHA, opac * _exp((qa * dx + lin) * dx + sq))
-                    t = state[row, l]
+        u, v, qa, qb, qc, opac = (
+            params[g, 0], params[g, 1], params[g, 2], params[g, 3], params[g, 4], params[g, 5]
+        )
+        red, green, blue, floor = params[g, 6], params[g, 7], params[g, 8], params[g, 9]
+        for p in range(i0 // 2, i1 // 2 + 1):
+            if _all_done(done, max(2 * p, i0), min(2 * p + 1, i1), j0, j1):
+                continue
+            # Offsets from the span's first pixel; lanes whose offsets leave the rect draw nothing.
+            dy0 = np.float32(2 * p) + _F_HALF - v
+            row_lo, row_hi = np.float32(i0 - 2 * p), np.float32(i1 - 2 * p)
+            for c0 in range(j0, j1 + 1, SPAN):
+                n_spans += 1
+                since += 1
+                dx0 = np.float32(c0) + _F_HALF - u
+                col_hi = np.float32(j1 - c0)
+                for k in range(2 * SPAN):
+                    at = np.uint64(2 * c0 + k)  # unsigned: no wraparound test, so it vectorises
+                    col, row = _SPAN_COL[k], _SPAN_ROW[k]
+                    dx, dy = dx0 + col, dy0 + row
+                    power = (qa * dx + qb * dy) * dx + qc * dy * dy
+                    alpha = min(_F_MAX_ALPHA, opac * _exp16(power))
+                    t = state[p, 0, at]
                     live = t > 0
-                    draw = (l0 <= l) & (l <= l1) & live & (alpha >= _F_MIN_ALPHA)
+                    inside = (col <= col_hi) & (row >= row_lo) & (row <= row_hi)
+                    draw = inside & live & (power >= floor)
                     alpha = alpha if draw else np.float32(0.0)
                     next_t = t * (_F_ONE - alpha)
-                    # As the reference: the Gaussian that would drop T below the threshold
-                    # ends the pixel without being added.
+                    # As the reference: the Gaussian that would drop T below the threshold ends
+                    # the pixel without being added.
                     stop = live & (next_t < _F_MIN_T)
-                    state[row, l] = -t if stop else next_t
+                    state[p, 0, at] = -t if stop else next_t
                     w = np.float32(0.0) if stop else alpha * t
-                    state[row, TILE + l] += w * red
-                    state[row, 2 * TILE + l] += w * green
-                    state[row, 3 * TILE + l] += w * blue
-                    stopped[l] = stop
-                n_stop = 0
-                for l in range(TILE):  # a loop apart, so that the one above vectorises
-                    n_stop += stopped[l]
-                row_left[k, r] -= n_stop
-                tile_left[k] -= n_stop
-            if tile_left[k] == 0:
-                break
+                    state[p, 1, at] += w * red
+                    state[p, 2, at] += w * green
+                    state[p, 3, at] += w * blue
+    return n_spans
 
 
 @njit(cache=True, nogil=True)
@@ -735,22 +742,15 @@ def _render(
     cells, z_range, cell_rects = _cells_in_view(
         cell_lo, cell_hi, cell_ext, view, K, width, height, planes, gc
     )
-    n_tx, n_ty = (width + TILE - 1) // TILE, (height + TILE - 1) // TILE
-    state = np.zeros((n_tx * n_ty * TILE, 4 * TILE), dtype=np.float32)
-    row_left = np.zeros((n_tx * n_ty, TILE), dtype=np.int32)
-    tile_left = np.zeros(n_tx * n_ty, dtype=np.int32)
-    for i in range(n_ty * TILE):
-        for j in range(n_tx * TILE):
-            k = (i // TILE) * n_tx + j // TILE
-            real = i < height and j < width  # pixels of the padding start stopped
-            state[k * TILE + i % TILE, j % TILE] = 1.0 if real else -1.0
-            row_left[k, i % TILE] += real
-            tile_left[k] += real
+    state = np.full(((height + 1) // 2, 4, 2 * (width + SPAN)), -1.0, dtype=np.float32)
+    state[:, 1:] = 0.0
+    for i in range(height):
+        for j in range(width):
+            state[i // 2, 0, 2 * j + i % 2] = 1.0
     done = np.zeros((height + 1, width + 1), dtype=np.int32)
-    stopped = np.zeros(TILE, dtype=np.int32)
     scanned = np.zeros(len(cells), dtype=np.bool_)
     active = np.empty(len(cells), dtype=np.int64)
-    n_projected, n_pairs = 0, 0
+    n_projected, n_spans = 0, 0
     for s in range(len(SLAB_EDGES) - 1):
         z_lo, z_hi = SLAB_EDGES[s], SLAB_EDGES[s + 1]
         n_active = 0
@@ -774,21 +774,19 @@ def _render(
         for m in range(len(source)):
             tie[m] = scene_index[source[m]]
         order = _depth_order(depth, tie)
-        start, items = _bin_tiles(rects, order, n_tx, n_ty)
-        _composite(params, rects, start, items, n_tx, state, row_left, tile_left, stopped)
-        _update_done(state, n_tx, done)
+        n_spans += _composite(params, rects, order, state, done)
+        _update_done(state, done)
         n_projected += len(order)
-        n_pairs += len(items)
     image = np.empty((height, width, 3), dtype=np.float32)
     for i in range(height):
         for j in range(width):
-            row, l = ((i // TILE) * n_tx + j // TILE) * TILE + i % TILE, j % TILE
-            t = abs(state[row, l])
+            p, k = i // 2, 2 * j + i % 2
+            t = abs(state[p, 0, k])
             for ch in range(3):
-                image[i, j, ch] = state[row, (1 + ch) * TILE + l] + t * background[ch]
+                image[i, j, ch] = state[p, 1 + ch, k] + t * background[ch]
     in_cells, in_scanned = 0, 0
     for k in range(len(cells)):
         size = cell_start[cells[k] + 1] - cell_start[cells[k]]
         in_cells += size
         in_scanned += size * scanned[k]
-    return image, np.array([in_cells, in_scanned, n_projected, n_pairs], dtype=np.int64)
+    return image, np.array([in_cells, in_scanned, n_projected, n_spans], dtype=np.int64)
