@@ -5,11 +5,12 @@ A synthetic sector stands in for a trained 3DGS one: Gaussians over a 100 m x 10
 street blocks (flat ground splats, building facades, tree crowns), SH degree 3, scales shrinking
 with the count as a trained scene's do. The camera stands 1.5 m up in a street and looks along it
 with a 90 degree FOV, so facades and the ground hide most of the sector. Each figure is the best
-of :data:`REPEATS` sweeps over :data:`VIEWS` poses along the street, after a warm-up, with one
-torch thread and numba's kernels on the calling thread. The JSON also gives the first-call JIT
-compile time (a fresh process with an empty numba cache, then one that loads the cache), the
-share of Gaussians the spatial grid culls before projection, PSNR against the reference
-rasteriser, and the pure-torch backend (``render_torch``) on the same views when it imports.
+(and the median) of :data:`REPEATS` sweeps over :data:`VIEWS` poses along the street, after a
+warm-up, with one torch thread and numba's kernels on the calling thread. The JSON also gives
+the first-call JIT compile time (a fresh process with an empty numba cache, then one that loads
+the cache), the share of Gaussians the spatial grid culls before projection, PSNR against the
+reference rasteriser, and the pure-torch backend (``render_torch``) on the same views when it
+imports.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ WIDTH = HEIGHT = 84
 FOV_DEG = 90.0
 SH_DEGREE = 3
 VIEWS = 8
-REPEATS = 5
+REPEATS = 20  # sweeps; the machine's noise makes a shorter best-of unsteady
 TORCH_REPEATS = 1  # ~2 s a frame at 10k, ~25 s at 100k; no JIT to warm up
 EXTENT_M = 100.0
 BLOCK_M = 25.0  # street grid pitch
@@ -156,15 +157,20 @@ def street_views(count: int = VIEWS) -> tuple[list[np.ndarray], np.ndarray]:
     return views, K
 
 
-def _fps(render: Callable[[np.ndarray], object], views: list, repeats: int) -> float:
-    """Frames per second of the fastest of ``repeats`` sweeps over ``views``."""
-    best = math.inf
+def _sweep_s(render: Callable[[np.ndarray], object], views: list, repeats: int) -> np.ndarray:
+    """Seconds a frame of each of ``repeats`` sweeps over ``views``."""
+    times = []
     for _ in range(repeats):
         t = time.perf_counter()
         for view in views:
             render(view)
-        best = min(best, (time.perf_counter() - t) / len(views))
-    return 1.0 / best
+        times.append((time.perf_counter() - t) / len(views))
+    return np.array(times)
+
+
+def _fps(render: Callable[[np.ndarray], object], views: list, repeats: int) -> float:
+    """Frames per second of the fastest of ``repeats`` sweeps over ``views``."""
+    return 1.0 / float(_sweep_s(render, views, repeats).min())
 
 
 def _psnr(a: np.ndarray, b: np.ndarray) -> float:
@@ -218,12 +224,14 @@ def beogym_render(tmp: Path) -> dict:
         )
         row["projected_fraction"] = float(np.mean([s["projected"] / n for s in stats]))
         row["spans"] = float(np.mean([s["spans"] for s in stats]))
-        row["cpu_fps"] = _fps(
+        seconds = _sweep_s(
             lambda v, scene=scene: render_cpu(scene, v, K, WIDTH, HEIGHT, background=bg),
             views,
             REPEATS,
         )
-        row["cpu_ms"] = 1000 / row["cpu_fps"]
+        row["cpu_fps"] = 1.0 / float(seconds.min())
+        row["cpu_ms"] = 1000 * float(seconds.min())
+        row["cpu_ms_median"] = 1000 * float(np.median(seconds))
         row["cpu_vs_thesis_gpu"] = row["cpu_fps"] / THESIS_GPU_FPS
         if n == SIZES[0]:
             ref = render_reference(g, views[0], K, WIDTH, HEIGHT, background=bg)
