@@ -1,6 +1,7 @@
 """`make bench`: measures the foundation's hot paths and writes JSON under benchmarks/results/.
 
-Run one with ``python -m benchmarks.run NAME``; no name runs them all.
+Run one with ``python -m benchmarks.run NAME``; no name runs them all; ``--out DIR`` writes the
+JSON there instead.
 """
 
 from __future__ import annotations
@@ -323,7 +324,12 @@ def beogym_env(tmp: Path) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("names", nargs="*", choices=[[], *BENCHMARKS], default=[])
-    names = parser.parse_args().names or list(BENCHMARKS)
+    parser.add_argument(
+        "--out", type=Path, default=RESULTS, help=f"folder for NAME.json (default {RESULTS})"
+    )
+    args = parser.parse_args()
+    names = args.names or list(BENCHMARKS)
+    args.out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(os.cpu_count() or 1)
     machine = {
         "cpus": os.cpu_count(),
@@ -334,7 +340,7 @@ def main() -> None:
     for name in names:
         with tempfile.TemporaryDirectory() as tmp:
             result = {"benchmark": name, "machine": machine, **BENCHMARKS[name](Path(tmp))}
-        atomic_write_json(RESULTS / f"{name}.json", result)
+        atomic_write_json(args.out / f"{name}.json", result)
         print(name, {k: v for k, v in result.items() if k not in ("machine", "benchmark")})
 
 

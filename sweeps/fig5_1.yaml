@@ -3,9 +3,9 @@
 # (python -m benchmarks.run, from the repository root): beogym_env drives the synthetic campus
 # scene and measures the 1280 x 720 frame rate of each sector (fig_5_1_fps_1280x720), and
 # beogym_render the 84 x 84 splat frame rate for 10k, 100k and 1M Gaussians beside the
-# thesis's 392 GPU FPS (3DGS after 7,000 iterations). They write
-# benchmarks/results/beogym_env.json and beogym_render.json (not under out: a benchmark takes no
-# arguments but its names), and draw no figure: the other simulators' FPS are the thesis's.
+# thesis's 392 GPU FPS (3DGS after 7,000 iterations). They write beogym_env.json and
+# beogym_render.json under ${out}/bench, and draw no figure: the other simulators' FPS are the
+# thesis's.
 # Both scales are the same: the benchmarks' sizes are the thesis's frame size and one thread
 # (the CPU backend; the thesis's renderer ran on a GPU). One job: not measured here.
 #   navlab-sweep fig5_1
@@ -15,7 +15,7 @@ scale: cpu
 stages:
   bench:
     command: python
-    overrides: [-m, benchmarks.run, beogym_render, beogym_env]
+    overrides: [-m, benchmarks.run, beogym_render, beogym_env, --out, "${out}/bench"]
 scales:
   cpu: {}
   thesis: {}

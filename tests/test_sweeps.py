@@ -43,7 +43,9 @@ def test_every_stage_of_every_scale_composes(compose_cfg, name):
                 from benchmarks.run import BENCHMARKS
 
                 assert command.argv[1:3] == ["-m", "benchmarks.run"]
-                assert set(command.argv[3:]) <= set(BENCHMARKS), command.argv
+                names, out = command.argv[3:-2], command.argv[-2:]
+                assert names and set(names) <= set(BENCHMARKS), command.argv
+                assert out == ["--out", str(command.out)], command.argv  # under the sweep's out
                 continue
             root = ROOTS[spec["command"]]
             overrides = _first_job(command.argv, spec.get("params") or {})
