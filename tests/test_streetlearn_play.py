@@ -66,7 +66,7 @@ def test_full_completion_reaches_the_goal_with_every_point(city, tmp_path):
     assert forwards == shortest
 
 
-def test_ten_percent_completion_earns_about_a_tenth_of_the_points(city, tmp_path):
+def test_ten_percent_completion_earns_a_tenth_of_the_points(city, tmp_path):
     root = record_city_play(
         city,
         tmp_path / "p",
@@ -77,7 +77,8 @@ def test_ten_percent_completion_earns_about_a_tenth_of_the_points(city, tmp_path
     )
     ds, _, totals = episodes(root)
     assert not ds.column("terminal").any() and ds.column("truncated").sum() == len(totals)
-    assert set(totals.tolist()) <= {0.0, 1.0, 2.0}  # 15 * 0.1 = 1.5, give or take the grid
+    # floor(15 * 0.1) = 1 point at least (so VEP's returns are not all zero), 2 at most.
+    assert totals[:-1].min() >= 1.0 and totals.max() <= 2.0  # the last episode is cut short
 
 
 def test_rows_carry_the_odometry_of_the_view(city, tmp_path):

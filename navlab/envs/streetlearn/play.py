@@ -2,8 +2,9 @@
 
 Each play episode starts where the task's episodes start (a respawn near the source) and
 follows shortest paths through random detour panos to an end pano on the way to the goal:
-the end is the pano nearest ``start + c (goal - start)`` for a completion ``c`` drawn from
-``completion``, so an episode earns about ``c L`` of the task's reward points. With
+the first pano of the shortest path to the goal within (1 - c) of the start's distance to it,
+for a completion ``c`` drawn from ``completion``, so an episode earns at least ``floor(c L)``
+of the task's ``L`` reward points (the reward points lie evenly along that distance). With
 probability ``noise`` the planner takes a uniform random action instead, and re-plans from
 wherever that leaves it. Detours are added until the planned episode fits ``episode_steps``;
 an episode that still falls outside the band is discarded and drawn again. This gives the
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -212,10 +214,7 @@ def _episode(
     for _ in range(MAX_TRIES):
         obs, _ = env.reset(seed=int(rng.integers(2**31)))
         start, goal = env.node, env.goal
-        c = rng.uniform(*completion)
-        point = graph.xy[start] + c * (graph.xy[goal] - graph.xy[start])
-        end = int(np.argmin(np.hypot(*(graph.xy - point).T)))
-        stops = [start, end]
+        stops = [start, _end_pano(graph, start, goal, rng.uniform(*completion))]
         if band is not None:
             stops = _lengthen(env, rng, stops, band, noise)
         rows = _follow(env, RouteFollower(graph, planner, stops), obs)
@@ -225,6 +224,17 @@ def _episode(
         f"episode_steps: no episode of {band[0]}-{band[1]} steps in city {env.city_name!r} "
         f"after {MAX_TRIES} tries; widen the band or lower the noise"
     )
+
+
+def _end_pano(graph: StreetGraph, start: int, goal: int, completion: float) -> int:
+    """The first pano of the shortest path from ``start`` to ``goal`` within (1 - completion)
+    of the start's distance to the goal: reaching it earns floor(completion L) reward points."""
+    xy = graph.xy
+    reach = (1.0 - completion) * math.hypot(*(xy[start] - xy[goal]))
+    for node in graph.shortest_path(start, goal):
+        if math.hypot(*(xy[node] - xy[goal])) <= reach + 1e-9:
+            return int(node)
+    return goal
 
 
 def _lengthen(
