@@ -4,8 +4,8 @@ It follows the rules of :func:`~navlab.envs.beogym.render.render_reference` (pro
 frustum-clamped Jacobian, +0.3 blur, footprint square of half-width ceil(3 sqrt(lambda_max)),
 alpha, skip and stop thresholds, background times the remaining transmittance). Depths and the
 culling tests are float64; 2D covariances, footprints, SH and compositing are float32, and
-alpha's exp is a polynomial within 1e-2 relative where alpha >= 1/255 (5e-5 absolute), so the
-two agree to ~80 dB PSNR rather than bit for bit. Per view, on the calling thread:
+alpha's exp is a polynomial within 4e-4 relative where alpha >= 1/255 (2e-5 absolute), so the
+two agree to ~120 dB PSNR rather than bit for bit. Per view, on the calling thread:
 
 1. cull whole grid cells whose box, grown by its Gaussians' 3-sigma extent, cannot put a footprint
    square on the image (a bound that never culls a Gaussian the reference would draw);
