@@ -23,7 +23,7 @@ from navlab.envs.beogym.motion import BodyPose, TerrainMotion, intrinsics
 from navlab.envs.beogym.render import BACKENDS, render
 from navlab.envs.beogym.scene import Scene, SectorData
 from navlab.envs.pointnav.dataset import goal_in_robot_frame
-from navlab.envs.pointnav.env import DISCRETE_ACTIONS, check_modes, command
+from navlab.envs.pointnav.env import action_space, check_modes, command
 from navlab.envs.pointnav.robot import DiffDrive, camera_due
 
 BENCHMARK_SIZE = (1280, 720)  # Fig. 5.1's frame (width, height): fpv_size=[1280, 720]
@@ -156,10 +156,7 @@ class BeoGymEnv(Env[dict, np.ndarray]):
         )
         self.K = intrinsics(self.width, self.height, hfov_deg)
         self.scene = Scene(scene, prefetch=prefetch, warm=self._warm)
-        if actions == "continuous":
-            self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
-        else:
-            self.action_space = spaces.Discrete(len(DISCRETE_ACTIONS))
+        self.action_space = action_space(actions)
         self.observation_space = spaces.Dict(
             {
                 "pixels": spaces.Box(0, 255, (self.height, self.width, 3), np.uint8),

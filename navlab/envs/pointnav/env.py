@@ -78,6 +78,14 @@ def check_modes(env: Any, render_mode: str | None, actions: str) -> None:
         raise ValueError(f"{name}: actions must be one of {ACTION_MODES}, got {actions!r}")
 
 
+def action_space(actions: str) -> spaces.Space:
+    """The action space of a PointNav or BeoGym env for its ``actions`` mode: ``(throttle,
+    steer)`` in [-1, 1] (continuous) or an index into :data:`DISCRETE_ACTIONS`."""
+    if actions == "continuous":
+        return spaces.Box(-1.0, 1.0, (2,), np.float32)
+    return spaces.Discrete(len(DISCRETE_ACTIONS))
+
+
 def command(env: Any, action: np.ndarray | int) -> tuple[float, float]:
     """The (v, omega) an action commands in ``env`` (PointNav or BeoGym: ``env.actions``,
     ``env.action_space``, ``env.robot``); bad actions are errors naming the env's class.
@@ -268,10 +276,7 @@ class PointNavEnv(Env[dict, np.ndarray]):
                 f"PointNavEnv: waypoint_radius_m ({waypoint_radius_m}) + {START_JITTER_M} m of "
                 f"start jitter must be under a tile ({first.tile_m} m), the shortest route"
             )
-        if actions == "continuous":
-            self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
-        else:
-            self.action_space = spaces.Discrete(len(DISCRETE_ACTIONS))
+        self.action_space = action_space(actions)
         self.observation_space = spaces.Dict(
             {
                 "pixels": spaces.Box(0, 255, (self.fpv_size, self.fpv_size, 3), np.uint8),
