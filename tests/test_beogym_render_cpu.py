@@ -8,7 +8,7 @@ from navlab.envs.beogym.render import MIN_ALPHA
 from navlab.envs.beogym.render_cpu import _exp16, prepare, prepared, render_cpu, render_cpu_stats
 
 K = np.array([[30.0, 0.0, 20.0], [0.0, 28.0, 15.0], [0.0, 0.0, 1.0]])
-W, H = 40, 31  # five spans a row pair; the last row pair half outside the image
+W, H = 40, 31  # ten spans a row group; the last row group one row outside the image
 
 
 def _random_scene(seed, n, degree, depth=(-4.0, 30.0)):

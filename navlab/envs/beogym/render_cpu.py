@@ -5,7 +5,7 @@ frustum-clamped Jacobian, +0.3 blur, footprint square of half-width ceil(3 sqrt(
 alpha, skip and stop thresholds, background times the remaining transmittance). Depths and the
 culling tests are float64; 2D covariances, footprints, SH and compositing are float32, and
 alpha's exp is a polynomial within 4e-4 relative where alpha >= 1/255 (2e-5 absolute), so the
-two agree to ~120 dB PSNR rather than bit for bit. Per view, on the calling thread:
+two agree to ~116 dB PSNR rather than bit for bit. Per view, on the calling thread:
 
 1. cull whole grid cells whose box, grown by its Gaussians' 3-sigma extent, cannot put a footprint
    square on the image (a bound that never culls a Gaussian the reference would draw);
@@ -13,15 +13,19 @@ two agree to ~120 dB PSNR rather than bit for bit. Per view, on the calling thre
    has stopped already (a summed-area table of the stopped pixels answers in O(1));
 3. project the slab's Gaussians in chunks of :data:`_CHUNK`, with branch-free loops that
    vectorise (the prepared arrays are laid out one row per field for that): the depth and
-   frustum tests, then the footprints; those whose rect meets live pixels get their SH colour;
-4. sort them front to back: an LSD radix sort of the float32 depth bits, then runs of equal keys
-   by float64 depth and scene index, the order of the reference's stable argsort;
-5. composite them in that order straight into the image, whose two rows of each row pair are
-   interleaved so that :data:`SPAN` columns of a pair are one 16-lane vector: each Gaussian's
-   rect is covered by such spans, pixels outside the rect or below the alpha threshold taking
-   alpha 0. Every front-to-back order of the whole image is every pixel's order, so no tiles
-   are needed; the stopped-pixel table is brought up to date every few thousand spans, and
-   Gaussians, and row pairs of them, that would only meet stopped pixels are skipped.
+   frustum tests, then the footprints; those whose rect meets live pixels are kept, and then
+   get their SH colours, the coefficients of the Gaussians a few ahead being prefetched (a
+   scene's coefficients do not stay in the cache between views);
+4. sort them front to back: an LSD radix sort of 16-bit keys (their float32 depth bits less the
+   slab's smallest, shifted to fit), then runs of equal keys by float64 depth and scene index,
+   the order of the reference's stable argsort;
+5. composite them in that order straight into the image, whose :data:`ROWS` rows of each row
+   group are interleaved so that :data:`SPAN` columns of a group are one 16-lane vector: each
+   Gaussian's rect is covered by such spans, pixels outside the rect or below the alpha
+   threshold taking alpha 0. Every front-to-back order of the whole image is every pixel's
+   order, so no tiles are needed; the stopped-pixel table is brought up to date every few
+   thousand spans, and Gaussians, and row groups of them, that would only meet stopped pixels
+   are skipped.
 """
 
 from __future__ import annotations
@@ -32,7 +36,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from navlab.envs.beogym.gaussians import Gaussians
 from navlab.envs.beogym.render import (
@@ -50,14 +57,15 @@ from navlab.envs.beogym.render import (
 )
 
 CELL_SIZE = 4.0  # metres: a 100 m street scene is ~2500 cells, a few hundred Gaussians each
-SPAN = 8  # columns of a row pair composited as one vector
+ROWS = 4  # image rows interleaved in a row group
+SPAN = 4  # columns of a row group composited as one vector
 # _composite brings the stopped-pixel table up to date (O(pixels)) after image pixels / this many
-# spans (each 16 pixels of work), so that Gaussians, and row pairs of them, behind pixels stopped
-# earlier in the same slab are skipped.
+# spans (each 16 pixels of work), so that Gaussians, and row groups of them, behind pixels
+# stopped earlier in the same slab are skipped.
 _REFRESH_PIXELS_PER_SPAN = 2
-# Column and row offset of each pixel of a span within it (the two rows interleaved).
-_SPAN_COL = np.repeat(np.arange(SPAN, dtype=np.float32), 2)
-_SPAN_ROW = np.tile(np.array([0.0, 1.0], dtype=np.float32), SPAN)
+# Column and row offset of each pixel of a span within it (the rows interleaved).
+_SPAN_COL = np.repeat(np.arange(SPAN, dtype=np.float32), ROWS)
+_SPAN_ROW = np.tile(np.arange(ROWS, dtype=np.float32), SPAN)
 # Pixels that bound ceil(3 sqrt(lambda + 0.3)) - 3 sqrt(lambda): 3 sqrt(0.3) + 1 for the ceil,
 # plus slack for rounding.
 _BLUR_MARGIN_PX = 3.0 * math.sqrt(COV2D_BLUR) + 1.05
@@ -66,8 +74,9 @@ _CHUNK = 64  # Gaussians projected at once
 # params) and the rect.
 _X, _Y, _Z, _U, _V, _QA, _QB, _QC, _I0, _I1, _J0, _J1 = range(12)
 _N_FIELDS = 12
-_RADIX_BITS = 11
-_RADIX_MASK = (1 << _RADIX_BITS) - 1
+_KEY_BITS = 16  # of the depth keys that _depth_order sorts, in two passes of 8 bits
+# Gaussians ahead whose SH coefficients _project asks the cache for.
+_PREFETCH_AHEAD = 8
 
 _F_HALF = np.float32(0.5)
 _F_SH_C0, _F_SH_C1 = np.float32(SH_C0), np.float32(SH_C1)
@@ -77,9 +86,12 @@ _F_16TH = np.float32(1 / 16)
 _F_ONE = np.float32(1.0)
 _F_MAX_ALPHA = np.float32(MAX_ALPHA)
 _F_MIN_T = np.float32(MIN_TRANSMITTANCE)
+_F_LOG_MIN_ALPHA = np.float32(math.log(MIN_ALPHA))
+_F_LOG_MIN_ALPHA_16 = np.float32(math.log(MIN_ALPHA) / 16)
 # exp(z) on [log(1/255) / 16, 0], where even an opaque Gaussian's alpha counts: 1 + z q(z), q the
-# quadratic through (exp(z) - 1) / z at three Chebyshev nodes; exact at 0 (an opaque centre keeps
-# alpha 0.99) and within 4e-4 relative elsewhere after the four squarings of _exp16 (2e-5 absolute).
+# quadratic through (exp(z) - 1) / z at three Chebyshev nodes; exact at 0 (the centre of an
+# opacity-1 Gaussian keeps alpha 0.99) and within 4e-4 relative elsewhere after the four
+# squarings of _exp16 (2e-5 absolute).
 _EXP_NODES = math.log(MIN_ALPHA) / 32 * (1 - np.cos((2 * np.arange(3) + 1) * math.pi / 6))
 _EXP_C3, _EXP_C2, _EXP_C1 = np.polyfit(_EXP_NODES, np.expm1(_EXP_NODES) / _EXP_NODES, 2).astype(
     np.float32
@@ -252,7 +264,7 @@ def render_cpu_stats(
         The image and counts: ``total`` Gaussians, ``in_cells`` (in grid cells inside the view
         frustum), ``scanned`` (in those cells that some depth slab did not find hidden behind
         stopped pixels), ``projected`` (whose footprint square meets pixels not yet stopped) and
-        ``spans`` (vectors of 2 x SPAN pixels composited).
+        ``spans`` (vectors of ROWS x SPAN pixels composited).
     """
     viewmat = np.asarray(viewmat, dtype=np.float64)
     K = np.asarray(K, dtype=np.float64)
@@ -279,6 +291,28 @@ def render_cpu_stats(
     )
     names = ("in_cells", "scanned", "projected", "spans")
     return image, {"total": len(scene), **{k: int(c) for k, c in zip(names, counts, strict=True)}}
+
+
+@intrinsic
+def _prefetch(typingctx, array, index):
+    """Asks the cache for the line that holds the ``index``-th element of C-contiguous
+    ``array`` (``llvm.prefetch``: read, high locality, data); any index is safe to ask."""
+    if not isinstance(array, types.Array) or not isinstance(index, types.Integer):
+        return None
+
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        address = builder.bitcast(builder.gep(data, [args[1]]), ir.IntType(8).as_pointer())
+        i32 = ir.IntType(32)
+        prefetch = cgutils.get_or_insert_function(
+            builder.module,
+            ir.FunctionType(ir.VoidType(), [address.type, i32, i32, i32]),
+            "llvm.prefetch.p0i8",
+        )
+        builder.call(prefetch, [address, i32(0), i32(3), i32(1)])
+        return context.get_dummy_value()
+
+    return types.void(array, index), codegen
 
 
 @njit(cache=True, nogil=True)
@@ -375,11 +409,11 @@ def _project(points, covs, opacities, floors, sh, degree, cell_start, cells, z_l
     square meets pixels not stopped yet (``done``: summed-area table of the stopped pixels).
 
     Returns:
-        ``(depth [M] float64, source [M] int64 (column in the prepared scene), params [M, 10]
-        float32, rects [M, 4] int32 (i0, i1, j0, j1))``. A row of params is u, v, the power's
-        coefficients over 16 (power / 16 = qa dx^2 + qb dx dy + qc dy^2), opacity, RGB and the
-        power over 16 below which alpha < 1/255. The rect is the footprint square cut to the
-        box of the ellipse outside which alpha < 1/255.
+        ``(depth [M] float64, source [M] int64 (column in the prepared scene), params [M, 9]
+        float32, rects [M, 4] int32 (i0, i1, j0, j1))``. A row of params is u, v, the log
+        alpha's coefficients over 16 (log(alpha) / 16 = qa dx^2 + qb dx dy + qc dy^2 + qo, the
+        opacity folded in), qo and RGB. The rect is the footprint square cut to the box of the
+        ellipse outside which alpha < 1/255.
     """
     planes, gc, clamp = frustum
     campos = np.zeros(3)
@@ -391,7 +425,7 @@ def _project(points, covs, opacities, floors, sh, degree, cell_start, cells, z_l
         total += cell_start[c + 1] - cell_start[c]
     depth = np.empty(total)
     source = np.empty(total, dtype=np.int64)
-    params = np.empty((total, 10), dtype=np.float32)
+    params = np.empty((total, 9), dtype=np.float32)
     rects = np.empty((total, 4), dtype=np.int32)
     lanes = np.empty(_N_FIELDS * _CHUNK, dtype=np.float32)
     z_lane, ok_lane = np.empty(_CHUNK), np.empty(_CHUNK, dtype=np.bool_)
@@ -417,14 +451,19 @@ def _project(points, covs, opacities, floors, sh, degree, cell_start, cells, z_l
                 params[m, 0], params[m, 1] = lanes[_U * _CHUNK + i], lanes[_V * _CHUNK + i]
                 for f in range(3):  # over 16, as _exp16 wants the power
                     params[m, 2 + f] = lanes[(_QA + f) * _CHUNK + i] * _F_16TH
-                params[m, 5] = opacities[n]
-                params[m, 9] = (floors[n] + np.float32(1e-4)) * _F_16TH
-                d0, d1 = points[0, n] - campos[0], points[1, n] - campos[1]
-                d2 = points[2, n] - campos[2]
-                norm = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)
-                _shade(params, m, sh, np.uint64(n), degree, d0 / norm, d1 / norm, d2 / norm, basis)
+                params[m, 5] = (_F_LOG_MIN_ALPHA - floors[n] - np.float32(1e-4)) * _F_16TH  # log(o)
                 rects[m, 0], rects[m, 1], rects[m, 2], rects[m, 3] = i0, i1, j0, j1
                 m += 1
+    row = sh.shape[1] * sh.shape[2]  # coefficients of a Gaussian
+    for g in range(m):
+        if g + _PREFETCH_AHEAD < m:
+            for offset in range(0, row, 16):  # 16 float32 a cache line
+                _prefetch(sh, source[g + _PREFETCH_AHEAD] * row + offset)
+        n = source[g]
+        d0, d1 = points[0, n] - campos[0], points[1, n] - campos[1]
+        d2 = points[2, n] - campos[2]
+        norm = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)
+        _shade(params, g, sh, np.uint64(n), degree, d0 / norm, d1 / norm, d2 / norm, basis)
     return depth[:m], source[:m], params[:m], rects[:m]
 
 
@@ -531,31 +570,39 @@ def _footprints(covs, floors, first, size, view, K, clamp, height, width, lanes,
 
 
 @njit(cache=True, nogil=True)
-def _depth_order(depth, tie):
-    """Front-to-back order of positive depths, ties by ``tie`` (distinct): an LSD radix sort of the
-    float32 depths' bits, then each run of equal keys sorted by (float64 depth, tie)."""
+def _depth_order(depth, source, scene_index):
+    """Front-to-back order of positive depths, ties by scene index (``scene_index[source]``,
+    distinct): an LSD radix sort of :data:`_KEY_BITS`-bit keys, the float32 depths' bits less
+    the smallest, shifted right until they fit (an order-preserving map), then each run of
+    equal keys sorted by (float64 depth, scene index)."""
     m = depth.size
-    depth32 = np.empty(m, dtype=np.float32)
     order = np.empty(m, dtype=np.int32)
-    for k in range(m):
-        depth32[k], order[k] = depth[k], k
     if m == 0:
         return order
+    depth32 = np.empty(m, dtype=np.float32)
+    for k in range(m):
+        depth32[k], order[k] = depth[k], k
     keys = depth32.view(np.uint32)
+    lo, hi = keys[0], keys[0]
+    for k in range(m):
+        lo, hi = min(lo, keys[k]), max(hi, keys[k])
+    shift = 0
+    while (hi - lo) >> shift >= 1 << _KEY_BITS:
+        shift += 1
+    for k in range(m):
+        keys[k] = (keys[k] - lo) >> shift
     keys_tmp = np.empty_like(keys)
     order_tmp = np.empty_like(order)
-    counts = np.empty(1 << _RADIX_BITS, dtype=np.int64)
-    for shift in range(0, 32, _RADIX_BITS):
+    counts = np.empty(256, dtype=np.int64)
+    for digit in range(0, _KEY_BITS, 8):
         counts[:] = 0
         for k in range(m):
-            counts[(keys[k] >> shift) & _RADIX_MASK] += 1
-        if counts[(keys[0] >> shift) & _RADIX_MASK] == m:  # all have this digit: nothing moves
-            continue
+            counts[(keys[k] >> digit) & 255] += 1
         acc = 0
-        for d in range(counts.size):
+        for d in range(256):
             acc, counts[d] = acc + counts[d], acc
         for k in range(m):
-            d = (keys[k] >> shift) & _RADIX_MASK
+            d = (keys[k] >> digit) & 255
             keys_tmp[counts[d]] = keys[k]
             order_tmp[counts[d]] = order[k]
             counts[d] += 1
@@ -565,23 +612,27 @@ def _depth_order(depth, tie):
     for k in range(1, m + 1):
         if k == m or keys[k] != keys[first]:
             if k - first > 1:
-                _sort_run(order, first, k, depth, tie)
+                _sort_run(order, first, k, depth, source, scene_index)
             first = k
     return order
 
 
 @njit(cache=True, nogil=True)
-def _sort_run(order, lo, hi, depth, tie):
-    """Sorts ``order[lo:hi]`` in place by (depth, tie): a Shell sort (the keys are distinct, so
-    stability does not matter, and runs are short)."""
+def _sort_run(order, lo, hi, depth, source, scene_index):
+    """Sorts ``order[lo:hi]`` in place by (depth, scene index): a Shell sort (the keys are
+    distinct, so stability does not matter, and runs are short)."""
     gap = hi - lo
     while gap > 1:
         gap = max(1, gap * 5 // 11)
         for a in range(lo + gap, hi):
             item, b = order[a], a
+            tie = scene_index[source[item]]
             while b - gap >= lo and (
                 depth[item] < depth[order[b - gap]]
-                or (depth[item] == depth[order[b - gap]] and tie[item] < tie[order[b - gap]])
+                or (
+                    depth[item] == depth[order[b - gap]]
+                    and tie < scene_index[source[order[b - gap]]]
+                )
             ):
                 order[b] = order[b - gap]
                 b -= gap
@@ -603,7 +654,7 @@ def _update_done(state, done):
     for i in range(done.shape[0] - 1):
         acc = 0
         for j in range(done.shape[1] - 1):
-            acc += state[i // 2, 0, 2 * j + i % 2] <= 0
+            acc += state[i // ROWS, 0, ROWS * j + i % ROWS] <= 0
             done[i + 1, j + 1] = done[i, j + 1] + acc
 
 
@@ -655,20 +706,20 @@ def _composite(params, rects, order, state, done):
     Args:
         params, rects: the Gaussians, as :func:`_project` gives them.
         order: their front-to-back order.
-        state: [ceil(H / 2), 4, 2 * (W + SPAN)] float32: the transmittance, then red, green and
-            blue, of row pair p (image rows 2p, 2p + 1) with the two rows interleaved, so that
-            ``state[p, c, 2 j + r]`` belongs to pixel (2p + r, j). A stopped pixel keeps its
-            transmittance negated; the padding starts stopped.
+        state: [ceil(H / ROWS), 4, ROWS * (W + SPAN)] float32: the transmittance, then red,
+            green and blue, of row group p (image rows ROWS p .. ROWS p + ROWS - 1) with its rows
+            interleaved, so that ``state[p, c, ROWS j + r]`` belongs to pixel (ROWS p + r, j). A
+            stopped pixel keeps its transmittance negated; the padding starts stopped.
         done: the summed-area table of :func:`_update_done`, up to date with ``state``; kept
             so, roughly: it is refreshed after every ``pixels / _REFRESH_PIXELS_PER_SPAN``
-            spans, and Gaussians or row pairs whose pixels have all stopped are skipped.
+            spans, and Gaussians or row groups whose pixels have all stopped are skipped.
 
     Returns:
-        How many spans (SPAN columns of a row pair) were evaluated.
+        How many spans (SPAN columns of a row group) were evaluated.
 
-    A span is one vector of 2 * SPAN pixels: all are evaluated, and those outside the
+    A span is one vector of ROWS * SPAN pixels: all are evaluated, and those outside the
     Gaussian's rect or below the alpha threshold take alpha 0. Each Gaussian's rect is covered by
-    the spans starting at its first column, every SPAN columns, in each row pair it meets.
+    the spans starting at its first column, every SPAN columns, in each row group it meets.
     """
     n_spans = 0
     since = 0  # spans composited since ``done`` was last brought up to date
@@ -680,31 +731,31 @@ def _composite(params, rects, order, state, done):
             since = 0
         if _all_done(done, i0, i1, j0, j1):
             continue
-        u, v, qa, qb, qc, opac = (
+        u, v, qa, qb, qc, qo = (
             params[g, 0], params[g, 1], params[g, 2], params[g, 3], params[g, 4], params[g, 5]
         )
-        red, green, blue, floor = params[g, 6], params[g, 7], params[g, 8], params[g, 9]
-        for p in range(i0 // 2, i1 // 2 + 1):
-            if _all_done(done, max(2 * p, i0), min(2 * p + 1, i1), j0, j1):
+        red, green, blue = params[g, 6], params[g, 7], params[g, 8]
+        for p in range(i0 // ROWS, i1 // ROWS + 1):
+            if _all_done(done, max(ROWS * p, i0), min(ROWS * p + ROWS - 1, i1), j0, j1):
                 continue
             # Offsets from the span's first pixel; lanes whose offsets leave the rect draw nothing.
-            dy0 = np.float32(2 * p) + _F_HALF - v
-            row_lo, row_hi = np.float32(i0 - 2 * p), np.float32(i1 - 2 * p)
+            dy0 = np.float32(ROWS * p) + _F_HALF - v
+            row_lo, row_hi = np.float32(i0 - ROWS * p), np.float32(i1 - ROWS * p)
             for c0 in range(j0, j1 + 1, SPAN):
                 n_spans += 1
                 since += 1
                 dx0 = np.float32(c0) + _F_HALF - u
                 col_hi = np.float32(j1 - c0)
-                for k in range(2 * SPAN):
-                    at = np.uint64(2 * c0 + k)  # unsigned: no wraparound test, so it vectorises
+                for k in range(ROWS * SPAN):
+                    at = np.uint64(ROWS * c0 + k)  # unsigned: no wraparound test, so it vectorises
                     col, row = _SPAN_COL[k], _SPAN_ROW[k]
                     dx, dy = dx0 + col, dy0 + row
-                    power = (qa * dx + qb * dy) * dx + qc * dy * dy
-                    alpha = min(_F_MAX_ALPHA, opac * _exp16(power))
+                    log16 = (qa * dx + qb * dy) * dx + (qc * dy * dy + qo)  # log(alpha) / 16
+                    alpha = min(_F_MAX_ALPHA, _exp16(log16))
                     t = state[p, 0, at]
                     live = t > 0
                     inside = (col <= col_hi) & (row >= row_lo) & (row <= row_hi)
-                    draw = inside & live & (power >= floor)
+                    draw = inside & live & (log16 >= _F_LOG_MIN_ALPHA_16)
                     alpha = alpha if draw else np.float32(0.0)
                     next_t = t * (_F_ONE - alpha)
                     # As the reference: the Gaussian that would drop T below the threshold ends
@@ -742,11 +793,13 @@ def _render(
     cells, z_range, cell_rects = _cells_in_view(
         cell_lo, cell_hi, cell_ext, view, K, width, height, planes, gc
     )
-    state = np.full(((height + 1) // 2, 4, 2 * (width + SPAN)), -1.0, dtype=np.float32)
+    state = np.full(
+        ((height + ROWS - 1) // ROWS, 4, ROWS * (width + SPAN)), -1.0, dtype=np.float32
+    )
     state[:, 1:] = 0.0
     for i in range(height):
         for j in range(width):
-            state[i // 2, 0, 2 * j + i % 2] = 1.0
+            state[i // ROWS, 0, ROWS * j + i % ROWS] = 1.0
     done = np.zeros((height + 1, width + 1), dtype=np.int32)
     scanned = np.zeros(len(cells), dtype=np.bool_)
     active = np.empty(len(cells), dtype=np.int64)
@@ -770,17 +823,14 @@ def _render(
             points, covs, opacities, floors, sh, degree, cell_start, active[:n_active], z_lo,
             z_hi, done, view, K, frustum,
         )
-        tie = np.empty(len(source), dtype=np.int64)
-        for m in range(len(source)):
-            tie[m] = scene_index[source[m]]
-        order = _depth_order(depth, tie)
+        order = _depth_order(depth, source, scene_index)
         n_spans += _composite(params, rects, order, state, done)
         _update_done(state, done)
         n_projected += len(order)
     image = np.empty((height, width, 3), dtype=np.float32)
     for i in range(height):
         for j in range(width):
-            p, k = i // 2, 2 * j + i % 2
+            p, k = i // ROWS, ROWS * j + i % ROWS
             t = abs(state[p, 0, k])
             for ch in range(3):
                 image[i, j, ch] = state[p, 1 + ch, k] + t * background[ch]
