@@ -462,8 +462,9 @@ def _project(points, covs, opacities, floors, sh, degree, cell_start, cells, z_l
         n = source[g]
         d0, d1 = points[0, n] - campos[0], points[1, n] - campos[1]
         d2 = points[2, n] - campos[2]
-        norm = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)
-        _shade(params, g, sh, np.uint64(n), degree, d0 / norm, d1 / norm, d2 / norm, basis)
+        inv = np.float32(1.0 / max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12))
+        x, y, z = np.float32(d0) * inv, np.float32(d1) * inv, np.float32(d2) * inv
+        _shade(params, g, sh, np.uint64(n), degree, x, y, z, basis)
     return depth[:m], source[:m], params[:m], rects[:m]
 
 
