@@ -9,8 +9,9 @@ with a 90 degree FOV, so facades and the ground hide most of the sector. Each fi
 warm-up, with one torch thread and numba's kernels on the calling thread. The JSON also gives
 the first-call JIT compile time (a fresh process with an empty numba cache, then one that loads
 the cache), the share of Gaussians the spatial grid culls before projection, PSNR against the
-reference rasteriser, and the pure-torch backend (``render_torch``) on the same views when it
-imports.
+reference rasteriser, the pure-torch backend (``render_torch``) on the same views when it
+imports, and, on a machine with CUDA and gsplat, the ``gsplat`` backend (the scene uploaded once,
+each frame synchronised) with its PSNR against the reference.
 """
 
 from __future__ import annotations
@@ -196,6 +197,31 @@ def _torch_renderer() -> Callable | None:
     return render_torch
 
 
+def _gsplat_renderer(g: Gaussians, K: np.ndarray, bg: tuple) -> Callable | str:
+    """view -> image on gsplat with ``g`` uploaded to the GPU once, or why it cannot run."""
+    if not torch.cuda.is_available():
+        return "not run: no CUDA device"
+    try:
+        import gsplat  # noqa: F401
+    except ImportError:
+        return "not run: gsplat is not installed (pip install -e .[gsplat])"
+    from navlab.envs.beogym.render_gsplat import render_gsplat_params
+    from navlab.envs.beogym.render_torch import gaussians_to_torch
+
+    params = gaussians_to_torch(g, "cuda")
+    K32 = K.astype(np.float32)
+
+    def draw(view: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            image = render_gsplat_params(
+                **params, sh_degree=g.sh_degree, viewmat=view.astype(np.float32), K=K32,
+                width=WIDTH, height=HEIGHT, background=bg,
+            )
+        return image.cpu().numpy()  # waits for the frame
+
+    return draw
+
+
 def beogym_render(tmp: Path) -> dict:
     torch.set_num_threads(1)
     views, K = street_views()
@@ -233,11 +259,19 @@ def beogym_render(tmp: Path) -> dict:
         row["cpu_ms"] = 1000 * float(seconds.min())
         row["cpu_ms_median"] = 1000 * float(np.median(seconds))
         row["cpu_vs_thesis_gpu"] = row["cpu_fps"] / THESIS_GPU_FPS
+        gsplat = _gsplat_renderer(g, K, bg)
+        if callable(gsplat):
+            _sweep_s(gsplat, views, 1)  # warm-up: CUDA context and kernels
+            row["gsplat_fps"] = _fps(gsplat, views, REPEATS)
+        else:
+            out["gsplat"] = gsplat
         if n == SIZES[0]:
             ref = render_reference(g, views[0], K, WIDTH, HEIGHT, background=bg)
             row["psnr_vs_reference_db"] = _psnr(
                 render_cpu(scene, views[0], K, WIDTH, HEIGHT, background=bg), ref
             )
+            if callable(gsplat):
+                row["gsplat_psnr_vs_reference_db"] = _psnr(gsplat(views[0]), ref)
         if render_torch is not None and n in TORCH_SIZES:
 
             def draw(v, g=g):
