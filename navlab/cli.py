@@ -143,7 +143,10 @@ def _fit(cfg: DictConfig, module, datamodule, run_dir: Path, resume: bool) -> di
         max_steps=steps,
         default_root_dir=str(run_dir),
         plugins=[AtomicCheckpointIO()],
-        logger=[instantiate(node) for node in cfg.logger.values()],
+        logger=[
+            instantiate(node, **({"resume": resume} if key == "wandb" else {}))
+            for key, node in cfg.logger.items()
+        ],
         callbacks=[
             ModelCheckpoint(
                 dirpath=last.parent,
@@ -863,7 +866,7 @@ def _rl_loggers(cfg: DictConfig, config: dict, resumed_frames: int | None) -> li
     The ``csv`` node is left out: navlab-rl writes its own metrics.csv (``train_ppo``). A
     resumed run logs again the steps after its checkpoint that the interrupted run had logged:
     TensorBoard (the same run directory) hides the interrupted run's ones (``purge_step``); W&B
-    starts a new run of the same name, group and tags, from the checkpoint's next step.
+    continues the interrupted run, dropping the steps it has already.
 
     Args:
         cfg: navlab-rl's config.
@@ -876,9 +879,12 @@ def _rl_loggers(cfg: DictConfig, config: dict, resumed_frames: int | None) -> li
     """
     from hydra.utils import instantiate
 
-    purge = {} if resumed_frames is None else {"purge_step": resumed_frames + 1}
+    resumed = {
+        "tensorboard": {} if resumed_frames is None else {"purge_step": resumed_frames + 1},
+        "wandb": {"resume": resumed_frames is not None},
+    }
     loggers = [
-        instantiate(node, **(purge if key == "tensorboard" else {}))
+        instantiate(node, **resumed.get(key, {}))
         for key, node in cfg.logger.items()
         if key != "csv"
     ]

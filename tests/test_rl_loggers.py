@@ -5,6 +5,8 @@ import csv
 import pytest
 from conftest import run_cli
 
+from navlab.tracking import wandb_logger
+
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 # Two PPO iterations of 32 frames on Catch, the second with an evaluation.
@@ -110,3 +112,35 @@ def test_a_resumed_run_hides_the_interrupted_runs_later_tensorboard_steps(tmp_pa
         (64, pytest.approx(float(rows[1]["train/loss_objective"]), rel=1e-6)),
         (96, pytest.approx(float(rows[2]["train/loss_objective"]), rel=1e-6)),
     ]
+
+
+def test_a_resumed_run_continues_its_wandb_run(tmp_path, monkeypatch):
+    """The resumed run logs to the interrupted run's W&B id (offline: a second record of that
+    run, which `wandb sync` uploads to it); a new run in the directory gets a new id."""
+    import wandb
+
+    monkeypatch.delenv("WANDB_API_KEY", raising=False)
+    run = tmp_path / "run"
+    first = run_cli("navlab-rl", *TINY, "logger=wandb", f"hydra.run.dir={run}")
+    assert first.returncode == 0, first.stderr[-2000:]
+    run_id = (run / "wandb" / "run_id").read_text()
+    config = run / "config.yaml"  # the finished run stands for a 96-frame run, killed
+    config.write_text(config.read_text().replace("total_frames: 64", "total_frames: 96"))
+    resumed = run_cli(
+        "navlab-rl",
+        *TINY,
+        "ppo.total_frames=96",
+        "logger=wandb",
+        f"resume={run}",
+        f"hydra.run.dir={tmp_path / 'again'}",
+    )
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert wandb.run is None
+    records = sorted(run.glob("wandb/offline-run-*"))
+    # offline-run-<time>-<id>, with -1 added when both start within a second
+    assert len(records) == 2 and all(f"-{run_id}" in r.name for r in records)
+    assert (run / "wandb" / "run_id").read_text() == run_id
+    # Not a resume: a W&B run of its own.
+    fresh = wandb_logger(project="p", save_dir=run, mode="offline")
+    assert fresh.version != run_id
+    assert (run / "wandb" / "run_id").read_text() == fresh.version

@@ -2,20 +2,25 @@
 
 A run's ``tags`` config node (conf/rl.yaml, conf/pretrain.yaml) holds ``figure``, ``method``,
 ``task`` (the game or city) and ``seed``; W&B gets them as its group and ``key:value`` tags,
-TensorBoard as the run's name.
+TensorBoard as the run's name. A resumed navlab run continues its W&B run: the run directory
+keeps the W&B run id (:data:`RUN_ID_FILE`).
 """
 
 from __future__ import annotations
 
 import os
+import secrets
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
 
+from navlab.storage.atomic import atomic_write_bytes
+
 MODES = ("auto", "online", "offline")
 NAME_KEYS = ("figure", "method", "task")  # the run name's parts, in order, before the seed
+RUN_ID_FILE = "wandb/run_id"  # under the run directory: the id of the W&B run it logs to
 
 
 def run_tags(tags: Mapping[str, Any] | None) -> list[str]:
@@ -48,6 +53,7 @@ def wandb_logger(
     mode: str = "auto",
     tags: Mapping[str, Any] | None = None,
     task_name: str = "run",
+    resume: bool = False,
 ) -> WandbLogger:
     """Builds a W&B logger writing under ``save_dir/wandb``.
 
@@ -62,6 +68,10 @@ def wandb_logger(
             ``wandb sync``); ``online`` and ``offline`` force a mode.
         tags: the run's tags; the set ones become W&B tags (:func:`run_tags`).
         task_name: the app's task name, the group of untagged runs.
+        resume: continue the W&B run whose id ``save_dir`` keeps (:data:`RUN_ID_FILE`), as a
+            resumed navlab run does (W&B drops the steps it has already, so the checkpoint's
+            replayed steps are not logged twice; offline, ``wandb sync`` uploads both parts to
+            the one run); False, or no id kept: a new W&B run, its id kept.
 
     Returns:
         The Lightning logger (``wandb.init`` gets ``group`` and ``tags`` when it first logs).
@@ -76,6 +86,12 @@ def wandb_logger(
         wandb.finish()
     offline = mode == "offline" or (mode == "auto" and not os.environ.get("WANDB_API_KEY"))
     figure = (tags or {}).get("figure")
+    id_path = Path(save_dir) / RUN_ID_FILE
+    run_id = id_path.read_text().strip() if resume and id_path.exists() else ""
+    if not run_id:
+        run_id = secrets.token_hex(6)  # W&B ids: lowercase letters and digits
+        id_path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(id_path, run_id.encode())
     return WandbLogger(
         project=project,
         save_dir=str(save_dir),
@@ -83,6 +99,8 @@ def wandb_logger(
         offline=offline,
         group=task_name if figure is None else str(figure),
         tags=run_tags(tags),
+        id=run_id,
+        resume="allow",
     )
 
 
