@@ -33,6 +33,21 @@ def _rows(run):
         return list(csv.DictReader(f))
 
 
+def _resume_as_killed(run, logger):
+    """Resumes the finished 64-frame run in ``run`` as if it were a 96-frame run killed after
+    its last checkpoint."""
+    config = run / "config.yaml"
+    config.write_text(config.read_text().replace("total_frames: 64", "total_frames: 96"))
+    return run_cli(
+        "navlab-rl",
+        *TINY,
+        "ppo.total_frames=96",
+        f"logger={logger}",
+        f"resume={run}",
+        f"hydra.run.dir={run.parent / 'again'}",
+    )
+
+
 def test_tensorboard_gets_each_metrics_row_at_its_frames(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -90,17 +105,7 @@ def test_a_resumed_run_hides_the_interrupted_runs_later_tensorboard_steps(tmp_pa
     board = run / "tensorboard" / "fig3_6-e2e-catch-s0"
     with SummaryWriter(str(board)) as stale:  # what the killed run wrote after its checkpoint
         stale.add_scalar("train/loss_objective", 1.0e6, global_step=96)
-    # The finished 64-frame run stands for a 96-frame run killed after its last checkpoint.
-    config = run / "config.yaml"
-    config.write_text(config.read_text().replace("total_frames: 64", "total_frames: 96"))
-    resumed = run_cli(
-        "navlab-rl",
-        *TINY,
-        "ppo.total_frames=96",
-        "logger=tensorboard",
-        f"resume={run}",
-        f"hydra.run.dir={tmp_path / 'again'}",
-    )
+    resumed = _resume_as_killed(run, "tensorboard")
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     rows = _rows(run)
     assert [int(r["frames"]) for r in rows] == [32, 64, 96]
@@ -124,16 +129,7 @@ def test_a_resumed_run_continues_its_wandb_run(tmp_path, monkeypatch):
     first = run_cli("navlab-rl", *TINY, "logger=wandb", f"hydra.run.dir={run}")
     assert first.returncode == 0, first.stderr[-2000:]
     run_id = (run / "wandb" / "run_id").read_text()
-    config = run / "config.yaml"  # the finished run stands for a 96-frame run, killed
-    config.write_text(config.read_text().replace("total_frames: 64", "total_frames: 96"))
-    resumed = run_cli(
-        "navlab-rl",
-        *TINY,
-        "ppo.total_frames=96",
-        "logger=wandb",
-        f"resume={run}",
-        f"hydra.run.dir={tmp_path / 'again'}",
-    )
+    resumed = _resume_as_killed(run, "wandb")
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert wandb.run is None
     records = sorted(run.glob("wandb/offline-run-*"))
