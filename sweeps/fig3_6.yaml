@@ -79,12 +79,13 @@ stages:
       - figure.panels: ${cities}
       - figure.title="Fig. 3.6 navigation, frozen VEP vs end-to-end"
 scales:
-  # README: ~35 s per pretraining (300 steps); 8,192 PPO frames take ~12 s on the frozen encoder
-  # (688 steps/s) and ~160 s end to end (52 steps/s), so the e2e runs are most of the sweep.
+  # ~35 s per pretraining (300 steps); PPO runs ~620 steps/s on the frozen encoder and ~53 end
+  # to end, so the e2e runs are most of the sweep. 16,384 frames: the 8 envs end their 700-step
+  # episodes three times (8,192 frames ended them once: one point a run, no curve).
   cpu:
     pretrain: [trainer.max_steps=300]
-    rl: [ppo.total_frames=8192, ppo.eval_every=0]
-    rl/e2e: [ppo.total_frames=8192, ppo.eval_every=0]
+    rl: [ppo.total_frames=16384, ppo.eval_every=0]
+    rl/e2e: [ppo.total_frames=16384, ppo.eval_every=0]
   # The thesis: 20M frames for both methods, in its six cities; play data as fig3_4's thesis
   # scale (100,000 frames per city: navlab's choice, the thesis gives none).
   thesis:
