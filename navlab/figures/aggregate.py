@@ -488,7 +488,7 @@ def _plot(agg: Aggregate, title: str, x_label: str, y_label: str, conf: int):
         ax.grid(alpha=0.3)
         ax.legend()
     if len(panels) > 1 or panels[0]:
-        fig.suptitle(f"{title} (mean, {conf}% CI over seeds)")
+        fig.suptitle(f"{title} (mean, {conf}% CI over seeds)", wrap=True)
     return fig
 
 

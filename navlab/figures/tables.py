@@ -269,7 +269,7 @@ def _bars(tables: Tables, value: str, title: str, conf: int):
     ax.set_xticks(np.arange(len(tables.panels)), [p or value for p in tables.panels])
     ax.set_ylabel(value)
     ax.set_title(f"{value} (mean, {conf}% CI over seeds)", fontsize=10)
-    fig.suptitle(title, fontsize=10)
+    fig.suptitle(title, fontsize=10, wrap=True)
     ax.grid(alpha=0.3, axis="y")
     ax.legend()
     return fig
