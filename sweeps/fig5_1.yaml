@@ -7,7 +7,7 @@
 # beogym_render.json under ${out}/bench, and draw no figure: the other simulators' FPS are the
 # thesis's.
 # Both scales are the same: the benchmarks' sizes are the thesis's frame size and one thread
-# (the CPU backend; the thesis's renderer ran on a GPU). One job: not measured here.
+# (the CPU backend; the thesis's renderer ran on a GPU). One job: 69 s here (2026-12-15).
 #   navlab-sweep fig5_1
 figure: fig5_1
 out: outputs/sweeps/${figure}

@@ -152,7 +152,7 @@ def test_fast_exp_is_close_wherever_alpha_counts():
     x = np.linspace(np.log(MIN_ALPHA), 0.0, 2001)
     approx = np.array([_exp16(np.float32(v / 16)) for v in x], dtype=np.float64)
     np.testing.assert_allclose(approx, np.exp(x), rtol=5e-4, atol=0)
-    assert approx[-1] == 1.0  # an opaque centre keeps alpha 0.99
+    assert approx[-1] == 1.0  # an opacity-1 centre keeps alpha 0.99
 
 
 @pytest.mark.parametrize("size", [(1, 1), (17, 33)])

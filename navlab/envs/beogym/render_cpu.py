@@ -621,7 +621,8 @@ def _depth_order(depth, source, scene_index):
 @njit(cache=True, nogil=True)
 def _sort_run(order, lo, hi, depth, source, scene_index):
     """Sorts ``order[lo:hi]`` in place by (depth, scene index): a Shell sort (the keys are
-    distinct, so stability does not matter, and runs are short)."""
+    distinct, so stability does not matter). Most runs are pairs; walls facing the camera
+    squarely give runs of one float64 depth, hundreds long (~0.05 ms a 100k frame here)."""
     gap = hi - lo
     while gap > 1:
         gap = max(1, gap * 5 // 11)
