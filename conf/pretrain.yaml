@@ -46,7 +46,7 @@ lr_final_factor: 0.0
 # The newest checkpoint (last.ckpt) is what resume continues from.
 checkpoint:
   every_n_train_steps: 200
-threads: null  # torch threads; null = every core
+threads: null  # torch threads; null = OMP_NUM_THREADS where set (joblib workers), else every core
 # After training: a linear probe from the frozen embedding to the return, per game, fitted on the
 # game's training episodes and scored (R^2) on its held-out episodes; PCA plots beside it.
 probe:

@@ -72,11 +72,16 @@ def _reports_errors(app: Callable[[DictConfig], None]) -> Callable[[DictConfig],
 
 
 def _setup(threads: int | None) -> None:
-    """Sets torch's thread count and leaves console logging to Hydra's handlers alone."""
+    """Sets torch's thread count and leaves console logging to Hydra's handlers alone.
+
+    ``threads`` null: ``OMP_NUM_THREADS`` where it is set (joblib's workers get cores / jobs, so
+    ``hydra/launcher=joblib`` does not oversubscribe), else every core.
+    """
     import lightning  # noqa: F401 - imported here so that its log handler exists to remove
     import torch
 
-    torch.set_num_threads(threads or os.cpu_count() or 1)
+    omp = os.environ.get("OMP_NUM_THREADS", "")
+    torch.set_num_threads(threads or (int(omp) if omp.isdigit() else 0) or os.cpu_count() or 1)
     # Lightning 2.6 on torch 2.14 warns about its own use of a torch pytree API on every run.
     warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\)")
     # Lightning adds its own stderr handler and still propagates to Hydra's: every line twice.

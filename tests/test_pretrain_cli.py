@@ -2,6 +2,7 @@
 
 import csv
 import json
+import os
 import subprocess
 import time
 
@@ -253,3 +254,24 @@ def test_resume_auto_continues_an_unfinished_run_in_its_own_directory(data_dir, 
     (run / "checkpoints" / "last.ckpt").write_bytes(b"")
     assert find_resume_dir("auto", tmp_path, run_dir=run) == run
     assert find_resume_dir("auto", tmp_path, run_dir=tmp_path / "other") is None
+
+
+@pytest.mark.parametrize(
+    ("threads", "omp", "expected"), [(3, "1", 3), (None, "1", 1), (None, None, 0)]
+)
+def test_torch_threads_are_the_configs_then_omp_num_threads_then_every_core(
+    monkeypatch, threads, omp, expected
+):
+    """joblib's workers get OMP_NUM_THREADS = cores / jobs; ``threads: null`` must keep to it."""
+    from navlab.cli import _setup
+
+    if omp is None:
+        monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    else:
+        monkeypatch.setenv("OMP_NUM_THREADS", omp)
+    before = torch.get_num_threads()
+    try:
+        _setup(threads)
+        assert torch.get_num_threads() == (expected or os.cpu_count())
+    finally:
+        torch.set_num_threads(before)
