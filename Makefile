@@ -3,7 +3,6 @@ PY      ?= python3.11
 VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
-export OMP_NUM_THREADS ?= 2
 
 .PHONY: install demo test test-all bench lint clean
 
