@@ -988,7 +988,7 @@ def rl(cfg: DictConfig) -> None:
         **OmegaConf.to_container(e.kwargs, resolve=True),
     )
     worker_env = None
-    if ppo.collector == "multi_sync":
+    if ppo.collector != "single":
         # train_ppo checks that the workers divide env.num_envs; it seeds each worker's games.
         per_worker = e.num_envs // ppo.collector_workers
         worker_env = functools.partial(build, num_envs=per_worker, seed=cfg.seed)

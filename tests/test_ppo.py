@@ -91,7 +91,8 @@ def test_sizes_count_the_evaluations(every, evaluations):
         ({"epochs": 0}, 2, "must be >= 1"),
         ({"eval_every": -1}, 2, "eval_every must be >= 0"),
         ({"eval_max_steps": 0}, 2, "eval_max_steps >= 1"),
-        ({"collector": "multi"}, 2, "ppo.collector: expected one of ('single', 'multi_sync')"),
+        ({"collector": "multi"}, 2, "expected one of ('single', 'multi_sync', 'ray')"),
+        ({"collector": "ray", "collector_workers": 3}, 4, "(3) must be >= 1 and divide"),
         ({"collector": "multi_sync", "collector_workers": 3}, 4, "(3) must be >= 1 and divide"),
         ({"collector": "multi_sync", "collector_workers": 0}, 4, "(0) must be >= 1 and divide"),
     ],
@@ -188,6 +189,30 @@ def test_navlab_rl_collects_in_worker_processes_with_multi_sync(artifacts, tmp_p
     assert (sizes["workers"], sizes["envs_per_worker"], sizes["frames"]) == (2, 1, 192)
     ckpt = torch.load(run / LAST_CHECKPOINT, weights_only=True)
     assert [int(s["step"]) for s in ckpt["optimizer"]["state"].values()] == [3 * 2 * 2] * 4
+
+
+def test_navlab_rl_collects_in_ray_actors(artifacts, tmp_path):
+    # 2 Ray actors on a local Ray instance, 1 Pong env each; 2 iterations of 64 frames, the
+    # policy's weights sent to the actors after each update.
+    run = tmp_path / "run"
+    out = navlab_rl(
+        artifacts[1],
+        run,
+        "ppo.collector=ray",
+        "ppo.collector_workers=2",
+        "ppo.total_frames=128",
+        *(f"ppo.{k}={v}" for k, v in TINY.items()),
+        "env.kwargs.max_num_frames_per_episode=200",
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    with open(run / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["frames"]) for r in rows] == [64, 128]
+    assert all(math.isfinite(float(r["train/loss_critic"])) for r in rows)
+    # 64 steps per env, games of at most 50 steps: each actor's env ends at least one.
+    assert sum(int(r["train/episodes"]) for r in rows) >= 2
+    sizes = json.loads((run / "manifest.json").read_text())["outputs"]
+    assert (sizes["workers"], sizes["envs_per_worker"], sizes["frames"]) == (2, 1, 128)
 
 
 def test_encoder_input_shape_mismatch_fails_before_training(artifacts, tmp_path):

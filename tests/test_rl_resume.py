@@ -140,8 +140,10 @@ def _assert_same_training(a: Path, b: Path) -> None:
         pytest.param(
             ["ppo.collector=multi_sync", "ppo.collector_workers=2"], marks=pytest.mark.slow
         ),
+        # 2 Ray actors x 1 env (_RayWorkerCollector): the same reseeding in the actors.
+        pytest.param(["ppo.collector=ray", "ppo.collector_workers=2"], marks=pytest.mark.slow),
     ],
-    ids=["single", "multi_sync"],
+    ids=["single", "multi_sync", "ray"],
 )
 def test_killed_and_resumed_run_equals_the_uninterrupted_run(artifact, tmp_path, collector):
     whole = _start(artifact, tmp_path / "whole", *collector)

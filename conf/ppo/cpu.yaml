@@ -28,9 +28,13 @@ restart_games_at_checkpoint: true
 # single: this process steps all env.num_envs envs. multi_sync: TorchRL's MultiSyncCollector,
 # collector_workers processes that each step env.num_envs / collector_workers envs of their own
 # (each restart seeds the workers' envs and action sampling, so resumes are exact there too).
+# ray: TorchRL's RayCollector, the same split over collector_workers Ray actors of one CPU each
+# (pip install 'navlab[ray]'), on a local Ray instance or on the cluster at ray_address ("auto",
+# "ray://head:10001"); restarts reseed the actors as multi_sync does.
 # On 2 busy cores (Pong, 8 envs, 12 iterations) single ran 1160 steps/s, multi_sync 580.
 collector: single
 collector_workers: 2
+ray_address: null
 # Deterministic evaluation on a second env, its games seeded from (seed, iteration): after
 # every eval_every env steps and after the last iteration; 0 turns it off. Here 4 evaluations
 # of 8 games; one stops after eval_max_steps batched steps (8 envs: 20,000 env steps, about

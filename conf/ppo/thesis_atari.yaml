@@ -20,6 +20,7 @@ checkpoint_every: 11
 restart_games_at_checkpoint: true
 collector: single
 collector_workers: 2
+ray_address: null
 # Not in the upstream facts: 50 evaluations of 10 games over the run. 27,000 steps are one
 # whole game at the 108,000-frame cap (frame skip 4).
 eval_every: 500000

@@ -25,6 +25,7 @@ so it does not depend on the evaluations before it.
 from __future__ import annotations
 
 import csv
+import importlib.util
 import logging
 import math
 import time
@@ -38,7 +39,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
-from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
 from torchrl.envs import EnvBase
 from torchrl.objectives import ClipPPOLoss
@@ -57,6 +58,7 @@ from navlab.storage.atomic import atomic_open
 
 if TYPE_CHECKING:
     from lightning.pytorch.loggers import Logger
+    from torchrl.collectors.distributed import RayCollector
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +78,7 @@ COLUMNS = (
 )
 # Seed streams of derive_seed: the training envs' games, the evaluation env.
 TRAIN_STREAM, EVAL_STREAM = 0, 1
-COLLECTORS = ("single", "multi_sync")
+COLLECTORS = ("single", "multi_sync", "ray")
 
 
 @dataclass(frozen=True)
@@ -106,8 +108,13 @@ class PPOConfig:
             steps never finishes.
         collector: ``"single"``: one process steps the batched env; ``"multi_sync"``:
             TorchRL's ``MultiSyncCollector``, ``collector_workers`` processes that each step
-            their own ``num_envs / collector_workers`` envs, gathered into one batch.
-        collector_workers: processes of the ``multi_sync`` collector.
+            their own ``num_envs / collector_workers`` envs, gathered into one batch;
+            ``"ray"``: TorchRL's ``RayCollector``, the same split over ``collector_workers``
+            Ray actors (one CPU each), on this machine or on the cluster at ``ray_address``
+            (``pip install navlab[ray]``).
+        collector_workers: processes (``multi_sync``) or Ray actors (``ray``).
+        ray_address: the Ray cluster ``collector=ray`` joins (``"auto"``, ``"ray://host:10001"``);
+            None starts a local Ray instance for the run.
         eval_every: env steps between deterministic evaluations (after the iteration whose
             frames reach the next multiple, and always after the last); 0: none.
         eval_episodes: games an evaluation finishes; their mean raw return is logged.
@@ -132,6 +139,7 @@ class PPOConfig:
     restart_games_at_checkpoint: bool = True
     collector: str = "single"
     collector_workers: int = 2
+    ray_address: str | None = None
     eval_every: int = 0
     eval_episodes: int = 8
     eval_max_steps: int = 27_000
@@ -201,7 +209,7 @@ def derive_sizes(cfg: PPOConfig, num_envs: int) -> PPOSizes:
         )
     if cfg.collector not in COLLECTORS:
         raise ValueError(f"ppo.collector: expected one of {COLLECTORS}, got {cfg.collector!r}")
-    workers = cfg.collector_workers if cfg.collector == "multi_sync" else 1
+    workers = 1 if cfg.collector == "single" else cfg.collector_workers
     if workers < 1 or num_envs % workers:
         raise ValueError(
             f"ppo.collector_workers ({workers}) must be >= 1 and divide env.num_envs ({num_envs})"
@@ -423,6 +431,22 @@ def _evaluate(
     }
 
 
+class _RayWorkerCollector(Collector):
+    """One Ray actor's collector: ``set_seed`` also seeds the actor's torch and numpy RNGs (its
+    action samples) and starts new games, as a ``MultiSyncCollector`` worker does, so that
+    restarts and resumes replay the same run."""
+
+    def set_seed(self, seed: int, static_seed: bool = False) -> int:
+        new_seed = super().set_seed(seed, static_seed)
+        torch.manual_seed(seed)
+        np.random.seed(seed)  # noqa: NPY002 - what MultiSyncCollector's workers seed
+        self.reset()
+        return new_seed
+
+    def __repr__(self) -> str:  # Ray prefixes the actor's log lines with it
+        return type(self).__name__
+
+
 def _make_collector(
     env: EnvBase,
     worker_env: Callable[[], EnvBase] | None,
@@ -430,14 +454,18 @@ def _make_collector(
     cfg: PPOConfig,
     sizes: PPOSizes,
     frames_left: int,
-) -> Collector | MultiSyncCollector:
+) -> Collector | MultiSyncCollector | RayCollector:
     """The ``cfg.collector`` that collects the run's remaining ``frames_left`` steps."""
     common = {"frames_per_batch": sizes.frames_per_batch, "total_frames": frames_left}
     if cfg.collector == "single":
         # The policy keeps no recurrent state or init flags to track.
         return Collector(env, actor, **common, auto_register_policy_transforms=False)
     if worker_env is None:
-        raise ValueError("ppo.collector=multi_sync: train_ppo needs worker_env, an env factory")
+        raise ValueError(
+            f"ppo.collector={cfg.collector}: train_ppo needs worker_env, an env factory"
+        )
+    if cfg.collector == "ray":
+        return _ray_collector(worker_env, actor, cfg, sizes, common)
     return MultiSyncCollector(
         [worker_env] * sizes.workers,
         actor,
@@ -452,12 +480,43 @@ def _make_collector(
     )
 
 
-def _restart_games(collector: Collector | MultiSyncCollector, seed: int, iteration: int) -> int:
+def _ray_collector(
+    worker_env: Callable[[], EnvBase],
+    actor: nn.Module,
+    cfg: PPOConfig,
+    sizes: PPOSizes,
+    common: dict[str, int],
+) -> RayCollector:
+    """``collector_workers`` Ray actors of one CPU, each stepping ``worker_env()``."""
+    if importlib.util.find_spec("ray") is None:
+        raise ValueError("ppo.collector=ray: Ray is not installed (pip install 'navlab[ray]')")
+    from torchrl.collectors.distributed import RayCollector
+
+    collector = RayCollector(
+        [worker_env] * sizes.workers,
+        actor,
+        collector_class=_RayWorkerCollector,
+        collector_kwargs={"auto_register_policy_transforms": False},
+        **common,
+        sync=True,  # one batch from every actor per iteration, like multi_sync
+        ray_init_config={
+            "address": cfg.ray_address,
+            "include_dashboard": False,
+            "logging_level": "warning",
+        },
+        remote_configs={"num_cpus": 1, "num_gpus": 0},
+    )
+    collector.update_policy_weights_()  # the actors act on the weights of this process's actor
+    return collector
+
+
+def _restart_games(collector: BaseCollector, seed: int, iteration: int) -> int:
     """Starts new games in every env, seeded from (``seed``, ``iteration``); returns the seed.
 
-    ``MultiSyncCollector.set_seed`` also reseeds each worker's torch RNG (its action samples)
-    and resets the workers; ``Collector.set_seed`` only seeds the env, and the actions come
-    from this process's RNG, which the checkpoint holds.
+    ``MultiSyncCollector.set_seed`` and ``RayCollector``'s (``_RayWorkerCollector``) also
+    reseed each worker's torch RNG (its action samples) and reset the workers;
+    ``Collector.set_seed`` only seeds the env, and the actions come from this process's RNG,
+    which the checkpoint holds.
     """
     reseed = derive_seed(seed, TRAIN_STREAM, iteration)
     collector.set_seed(reseed)
@@ -511,8 +570,8 @@ def train_ppo(
         env: a batched env (batch size ``[num_envs]``) with a ``Categorical`` or bounded
             continuous action (``make_heads``) and an ``in_key`` observation (or, with a
             trunk, the ``pixels`` stack it reads). The single collector steps it; with
-            ``collector=multi_sync`` only its specs and its env count are read. Its games are
-            seeded here, from ``seed``; torch is seeded by the caller.
+            ``collector=multi_sync`` or ``ray`` only its specs and its env count are read. Its
+            games are seeded here, from ``seed``; torch is seeded by the caller.
         cfg: the hyperparameters.
         run_dir: where the metrics and checkpoint go.
         in_key: the embedding the heads read.
@@ -521,8 +580,9 @@ def train_ppo(
         head_hidden: units of each head's hidden layer (``make_heads``'s ``hidden``).
         eval_env: an env like ``env`` for the evaluations; needed when ``cfg.eval_every`` is
             set. Each evaluation reseeds and resets it.
-        worker_env: for ``collector=multi_sync``: a picklable factory of one worker's env, like
-            ``env`` with ``num_envs / collector_workers`` envs; each worker process calls it.
+        worker_env: for ``collector=multi_sync`` or ``ray``: a picklable factory of one
+            worker's env, like ``env`` with ``num_envs / collector_workers`` envs; each worker
+            process (Ray actor) calls it.
         seed: the run's seed: the games of the iterations after iteration i (0 at the start,
             then each checkpoint or resume) start from ``derive_seed(seed, TRAIN_STREAM, i)``.
         resume: continue from ``run_dir/checkpoints/last.pt`` instead of starting anew.
@@ -536,8 +596,8 @@ def train_ppo(
         and the metrics and checkpoint paths.
 
     Raises:
-        ValueError: ``eval_every`` without an ``eval_env``, ``multi_sync`` without a
-            ``worker_env``, or a checkpoint that does not fit (``resume``).
+        ValueError: ``eval_every`` without an ``eval_env``, ``multi_sync`` or ``ray`` without
+            a ``worker_env``, Ray not installed, or a checkpoint that does not fit (``resume``).
     """
     run_dir = Path(run_dir)
     sizes = derive_sizes(cfg, env.batch_size[0])
@@ -609,7 +669,8 @@ def train_ppo(
                 sizes.num_envs,
                 reseed,
             )
-        for batch in collector:  # (B, T)
+        for collected in collector:  # (B, T); Ray: (W, E, T)
+            batch = collected.flatten(0, 1) if cfg.collector == "ray" else collected
             iteration += 1
             frames += batch.numel()
             returns = _finished_episodes(batch)
@@ -628,7 +689,7 @@ def train_ppo(
                 optim.step()
                 for k in LOSS_KEYS:
                     totals[k] += losses[k].item()
-            if isinstance(collector, MultiSyncCollector):
+            if cfg.collector != "single":
                 collector.update_policy_weights_()
             row: dict[str, float | int | str] = {
                 "iteration": iteration,
