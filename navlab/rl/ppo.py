@@ -504,7 +504,12 @@ def _ray_collector(
             "include_dashboard": False,
             "logging_level": "warning",
         },
-        remote_configs={"num_cpus": 1, "num_gpus": 0},
+        remote_configs={
+            "num_cpus": 1,
+            "num_gpus": 0,
+            # torchrl's info lines (env spec checks) stay quiet, as in navlab-rl's own process.
+            "runtime_env": {"env_vars": {"RL_LOGGING_LEVEL": "WARNING"}},
+        },
     )
     collector.update_policy_weights_()  # the actors act on the weights of this process's actor
     return collector
