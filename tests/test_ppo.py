@@ -164,55 +164,61 @@ def test_navlab_rl_trains_logs_and_checkpoints(artifacts, tmp_path):
     assert manifest["outputs"]["gradient_steps"] == 4 * 2 * 2
 
 
-def test_navlab_rl_collects_in_worker_processes_with_multi_sync(artifacts, tmp_path):
-    # 2 worker processes with 1 Pong env each; 3 iterations of 64 frames (32 steps per env).
-    run = tmp_path / "run"
-    out = navlab_rl(
-        artifacts[1],
-        run,
-        "ppo.collector=multi_sync",
-        "ppo.collector_workers=2",
-        "ppo.total_frames=192",
-        *(f"ppo.{k}={v}" for k, v in TINY.items()),
-        "env.kwargs.max_num_frames_per_episode=200",
-    )
+# 2 workers with 1 Pong env each; 3 iterations of 64 frames (32 steps per env).
+WORKERS = [
+    "ppo.collector_workers=2",
+    "ppo.total_frames=192",
+    *(f"ppo.{k}={v}" for k, v in TINY.items()),
+    "env.kwargs.max_num_frames_per_episode=200",
+]
+
+
+@pytest.fixture(scope="module")
+def multi_sync_run(artifacts, tmp_path_factory):
+    run = tmp_path_factory.mktemp("multi_sync") / "run"
+    out = navlab_rl(artifacts[1], run, "ppo.collector=multi_sync", *WORKERS)
     assert out.returncode == 0, out.stderr[-2000:]
+    return run
+
+
+def _metrics(run: Path) -> list[dict[str, str]]:
     with open(run / "metrics.csv") as f:
-        rows = list(csv.DictReader(f))
+        return list(csv.DictReader(f))
+
+
+def test_navlab_rl_collects_in_worker_processes_with_multi_sync(multi_sync_run):
+    rows = _metrics(multi_sync_run)
     assert [int(r["frames"]) for r in rows] == [64, 128, 192]
     for r in rows:
         for key in ("train/loss_objective", "train/loss_critic", "train/loss_entropy"):
             assert math.isfinite(float(r[key])), (key, r)
     # 96 steps per env, games of at most 50 steps: each worker's env ends at least one.
     assert sum(int(r["train/episodes"]) for r in rows) >= 2
-    sizes = json.loads((run / "manifest.json").read_text())["outputs"]
+    sizes = json.loads((multi_sync_run / "manifest.json").read_text())["outputs"]
     assert (sizes["workers"], sizes["envs_per_worker"], sizes["frames"]) == (2, 1, 192)
-    ckpt = torch.load(run / LAST_CHECKPOINT, weights_only=True)
+    ckpt = torch.load(multi_sync_run / LAST_CHECKPOINT, weights_only=True)
     assert [int(s["step"]) for s in ckpt["optimizer"]["state"].values()] == [3 * 2 * 2] * 4
 
 
-def test_navlab_rl_collects_in_ray_actors(artifacts, tmp_path):
-    # 2 Ray actors on a local Ray instance, 1 Pong env each; 2 iterations of 64 frames, the
-    # policy's weights sent to the actors after each update.
+def test_ray_actors_train_exactly_what_multi_sync_workers_train(
+    artifacts, multi_sync_run, tmp_path
+):
+    # The same split over 2 Ray actors on a local Ray instance: the actors seed their games and
+    # action samples as the worker processes do and act on the weights sent after each update,
+    # so the run is the multi_sync run, weight for weight and row for row (clocks apart).
     run = tmp_path / "run"
-    out = navlab_rl(
-        artifacts[1],
-        run,
-        "ppo.collector=ray",
-        "ppo.collector_workers=2",
-        "ppo.total_frames=128",
-        *(f"ppo.{k}={v}" for k, v in TINY.items()),
-        "env.kwargs.max_num_frames_per_episode=200",
-    )
+    out = navlab_rl(artifacts[1], run, "ppo.collector=ray", *WORKERS)
     assert out.returncode == 0, out.stderr[-2000:]
-    with open(run / "metrics.csv") as f:
-        rows = list(csv.DictReader(f))
-    assert [int(r["frames"]) for r in rows] == [64, 128]
-    assert all(math.isfinite(float(r["train/loss_critic"])) for r in rows)
-    # 64 steps per env, games of at most 50 steps: each actor's env ends at least one.
-    assert sum(int(r["train/episodes"]) for r in rows) >= 2
-    sizes = json.loads((run / "manifest.json").read_text())["outputs"]
-    assert (sizes["workers"], sizes["envs_per_worker"], sizes["frames"]) == (2, 1, 128)
+    clocks = ("wall_s", "train/fps")
+    rows = [
+        [{k: v for k, v in r.items() if k not in clocks} for r in _metrics(d)]
+        for d in (run, multi_sync_run)
+    ]
+    assert rows[0] == rows[1]
+    final = [torch.load(d / LAST_CHECKPOINT, weights_only=True) for d in (run, multi_sync_run)]
+    for part in ("policy", "value"):
+        for key, tensor in final[0][part].items():
+            assert torch.equal(tensor, final[1][part][key]), (part, key)
 
 
 def test_encoder_input_shape_mismatch_fails_before_training(artifacts, tmp_path):
