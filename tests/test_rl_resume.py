@@ -323,6 +323,10 @@ def test_config_changes_name_every_differing_key_but_resume_and_output_dir():
     command = {"a": {"b": 1, "c": 3}, "resume": "/x", "paths": {"output_dir": "y"}, "d": [1]}
     assert config_changes(run, command) == ["a.c: 2 -> 3", "d: <unset> -> [1]", "e: {} -> <unset>"]
     assert config_changes(run, run) == []
+    # a setting added since the run (or dropped), null, is no change; any other value is
+    assert config_changes(run, {**run, "f": {"g": None}}) == []
+    assert config_changes({**run, "f": None}, run) == []
+    assert config_changes(run, {**run, "f": {"g": 0}}) == ["f.g: <unset> -> 0"]
     # the dashboards may change on resume: nothing under logger counts
     dashboards = {**run, "logger": {"tensorboard": {"save_dir": "x"}}}
     assert config_changes(run, dashboards) == []

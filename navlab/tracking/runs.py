@@ -93,14 +93,15 @@ def config_changes(run: Mapping[str, Any], command: Mapping[str, Any]) -> list[s
 
     Returns:
         ``"key: <run value> -> <command value>"`` lines, sorted; empty when they match apart
-        from ``RESUME_KEYS`` and the keys under ``RESUME_NODES``.
+        from ``RESUME_KEYS`` and the keys under ``RESUME_NODES``. A key that only one side has
+        matches a null on the other: a setting navlab added (or dropped) since the run, null
+        when off, is no change, so a newer navlab still skips and resumes older runs.
     """
     old, new = _flatten(run), _flatten(command)
-    missing = object()
     return [
         f"{key}: {old.get(key, '<unset>')} -> {new.get(key, '<unset>')}"
         for key in sorted(old.keys() | new.keys())
         if key not in RESUME_KEYS
         and key.split(".", 1)[0] not in RESUME_NODES
-        and old.get(key, missing) != new.get(key, missing)
+        and old.get(key) != new.get(key)
     ]
