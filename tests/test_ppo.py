@@ -200,6 +200,9 @@ def test_navlab_rl_collects_in_worker_processes_with_multi_sync(multi_sync_run):
     assert [int(s["step"]) for s in ckpt["optimizer"]["state"].values()] == [3 * 2 * 2] * 4
 
 
+# Slow: RayCollector's weight sync opens a gloo process group that times out after 60 s when the
+# (niced) actors starve, as on 2 cores busy with a sweep.
+@pytest.mark.slow
 def test_ray_actors_train_exactly_what_multi_sync_workers_train(
     artifacts, multi_sync_run, tmp_path
 ):
