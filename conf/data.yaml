@@ -16,3 +16,6 @@ paths:
 # Torch threads (null = every core). Only agent=policy runs torch here, between ALE steps; more
 # threads spin against ALE's (2 cores, 2 envs, NatureCNN, 300 frames: 1.4 s with 1, 7-14 s with 2).
 threads: 1
+# auto: skip this build when its run directory holds a finished one of the same settings whose
+# datasets are still there (a re-run sweep); null: always build.
+resume: null

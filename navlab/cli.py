@@ -776,6 +776,14 @@ DATA_BUILDERS: dict[str, Callable[[DictConfig], dict[str, str]]] = {
 }
 
 
+def _outputs_exist(run_dir: Path) -> bool:
+    """Whether every dataset that the data run in ``run_dir`` made is still on disk."""
+    import json
+
+    outputs = json.loads((run_dir / "manifest.json").read_text())["outputs"]
+    return all(Path(path).exists() for path in outputs.values())
+
+
 @hydra.main(version_base="1.3", config_path=CONF, config_name="data")
 @_reports_errors
 def data(cfg: DictConfig) -> None:
@@ -783,26 +791,30 @@ def data(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
     from navlab.tracking import write_run_manifest
+    from navlab.tracking.runs import AUTO, finished_run
 
     choice = HydraConfig.get().runtime.choices.get("data")
     if choice not in DATA_BUILDERS:
         raise ValueError(f"data={choice}: expected one of {sorted(DATA_BUILDERS)}")
-    _setup(cfg.threads)
+    if cfg.resume not in (None, AUTO):
+        raise ValueError(f"resume={cfg.resume}: navlab-data takes null or {AUTO}")
     d = cfg.data
-    made = DATA_BUILDERS[choice](cfg)
-    for name, out in made.items():
-        log.info("%s: %s", name, out)
     # The datamodule node belongs to navlab-pretrain (it names the objective's sampler).
     recording = {
         k: OmegaConf.to_container(v, resolve=True) if OmegaConf.is_config(v) else v
         for k, v in ((k, d[k]) for k in d if k != "datamodule")
     }
-    write_run_manifest(
-        cfg.paths.output_dir,
-        task="data",
-        outputs=made,
-        config={"seed": cfg.seed, "data": recording},
-    )
+    config = {"seed": cfg.seed, "data": recording}
+    run_dir = Path(cfg.paths.output_dir)
+    if cfg.resume == AUTO and finished_run(run_dir, config) and _outputs_exist(run_dir):
+        log.info("%s: finished with these settings; nothing to do", run_dir)
+        print(f"finished already: {run_dir}")
+        return
+    _setup(cfg.threads)
+    made = DATA_BUILDERS[choice](cfg)
+    for name, out in made.items():
+        log.info("%s: %s", name, out)
+    write_run_manifest(run_dir, task="data", outputs=made, config=config)
     print(f"datasets: {', '.join(made.values())}")
 
 

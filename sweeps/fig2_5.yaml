@@ -24,11 +24,13 @@ stages:
     command: navlab-data
     overrides:
       - data=fpv_bev
+      - resume=auto
       - paths.data_dir=${out}/data
   shifted:
     command: navlab-data
     overrides:
       - data=fpv_bev_shifted
+      - resume=auto
       - paths.data_dir=${out}/data
   pretrain:
     command: navlab-pretrain

@@ -24,6 +24,7 @@ stages:
     command: navlab-data
     overrides:
       - data=fpv_bev
+      - resume=auto
       - paths.data_dir=${out}/data
   pretrain:
     command: navlab-pretrain

@@ -13,6 +13,7 @@ stages:
     command: navlab-data
     overrides:
       - data=atari_play
+      - resume=auto
       - data.games=[DemonAttack,SpaceInvaders]
       - paths.data_dir=${out}/data
   pretrain:

@@ -22,11 +22,13 @@ stages:
     subdir: city\${data.seed}
     overrides:
       - data=synthetic_city
+      - resume=auto
       - paths.data_dir=${out}/data
   play:
     command: navlab-data
     overrides:
       - data=streetlearn_play
+      - resume=auto
       - data.cities: ${train_cities}
       - paths.data_dir=${out}/data
   pretrain:

@@ -30,11 +30,13 @@ stages:
     subdir: city\${data.seed}
     overrides:
       - data=synthetic_city
+      - resume=auto
       - paths.data_dir=${out}/data
   play:   # every training city's play data; the 2-city runs read the first two
     command: navlab-data
     overrides:
       - data=streetlearn_play
+      - resume=auto
       - data.cities: ${train_cities_4}
       - paths.data_dir=${out}/data
   pretrain/vep_2c:

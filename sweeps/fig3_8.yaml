@@ -29,11 +29,13 @@ stages:
     subdir: city\${data.seed}
     overrides:
       - data=synthetic_city
+      - resume=auto
       - paths.data_dir=${out}/data
   play/steps_lt400:
     command: navlab-data
     overrides:
       - data=streetlearn_play
+      - resume=auto
       - data.cities: ${cities_2}
       - data.episode_steps=[1,400]
       - data.root=${play_root}/steps_lt400
@@ -42,6 +44,7 @@ stages:
     command: navlab-data
     overrides:
       - data=streetlearn_play
+      - resume=auto
       - data.cities: ${cities_2}
       - data.episode_steps=[500,800]
       - data.root=${play_root}/steps_500_800
@@ -50,6 +53,7 @@ stages:
     command: navlab-data
     overrides:
       - data=streetlearn_play
+      - resume=auto
       - data.cities: ${cities_2}
       - data.episode_steps=[1000,1400]
       - data.root=${play_root}/steps_1000_1400
@@ -60,6 +64,7 @@ stages:
     command: navlab-data
     overrides:
       - data=streetlearn_play
+      - resume=auto
       - data.cities: ${cities_2}
       - data.completion=[0.1,0.1]
       - data.root=${play_root}/completion_10
@@ -68,6 +73,7 @@ stages:
     command: navlab-data
     overrides:
       - data=streetlearn_play
+      - resume=auto
       - data.cities: ${cities_3}
       - data.root=${play_root}/cities_3
       - paths.data_dir=${out}/data
@@ -75,6 +81,7 @@ stages:
     command: navlab-data
     overrides:
       - data=streetlearn_play
+      - resume=auto
       - data.cities: ${cities_4}
       - data.root=${play_root}/cities_4
       - paths.data_dir=${out}/data

@@ -116,6 +116,28 @@ def test_existing_city_is_refused_and_left_alone(data_dir, tmp_path):
     assert (streets / "synthetic_3" / "graph.json").read_bytes() == graph
 
 
+def test_resume_auto_skips_a_finished_build_rebuilds_a_deleted_one_and_refuses_new_settings(
+    tmp_path,
+):
+    # What a re-run sweep does: the same job directory, the same settings.
+    data, log = tmp_path / "data", tmp_path / "log"
+    city = data / "streetlearn" / "synthetic_3"
+    assert navlab_data(data, log, *TINY_CITY, "resume=auto").returncode == 0
+    graph = city / "graph.json"
+    stamp = graph.stat().st_mtime_ns
+    again = navlab_data(data, log, *TINY_CITY, "resume=auto")
+    assert again.returncode == 0 and f"finished already: {log}" in again.stdout, again.stderr
+    assert graph.stat().st_mtime_ns == stamp
+    shutil.rmtree(city)
+    assert navlab_data(data, log, *TINY_CITY, "resume=auto").returncode == 0
+    assert graph.is_file()
+    line = one_line_error(navlab_data(data, log, *TINY_CITY, "resume=auto", "data.format=official"))
+    assert "other settings" in line and "data.format: navlab -> official" in line, line
+    assert "resume=yes: navlab-data takes null or auto" in one_line_error(
+        navlab_data(data, tmp_path / "log2", *TINY_CITY, "resume=yes")
+    )
+
+
 def test_play_data_has_rgb_views_and_odometry(data_dir, tmp_path):
     out = navlab_data(
         data_dir,
