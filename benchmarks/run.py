@@ -265,6 +265,15 @@ def rl_ppo(tmp: Path) -> dict:
 
 
 @benchmark
+def rl_collectors(tmp: Path) -> dict:
+    """PPO training steps/s with collector=single, multi_sync and ray, 2 workers
+    (benchmarks/rl_collectors.py)."""
+    from benchmarks.rl_collectors import rl_collectors as measure
+
+    return measure(tmp)
+
+
+@benchmark
 def streetlearn_render(tmp: Path) -> dict:
     """StreetLearn views/s rendered and navlab/StreetLearn-v0 steps/s (warm and cold panorama
     cache, PNG and JPEG), one OpenCV thread, beside SEVN's figure (benchmarks/streetlearn.py)."""

@@ -200,15 +200,13 @@ def test_navlab_rl_collects_in_worker_processes_with_multi_sync(multi_sync_run):
     assert [int(s["step"]) for s in ckpt["optimizer"]["state"].values()] == [3 * 2 * 2] * 4
 
 
-# Slow: RayCollector's weight sync opens a gloo process group that times out after 60 s when the
-# (niced) actors starve, as on 2 cores busy with a sweep.
-@pytest.mark.slow
 def test_ray_actors_train_exactly_what_multi_sync_workers_train(
     artifacts, multi_sync_run, tmp_path
 ):
     # The same split over 2 Ray actors on a local Ray instance: the actors seed their games and
     # action samples as the worker processes do and act on the weights sent after each update,
-    # so the run is the multi_sync run, weight for weight and row for row (clocks apart).
+    # so the run is the multi_sync run, weight for weight and row for row (clocks apart). (Without
+    # the weights sent, through Ray's object store, the runs part after the first update.)
     run = tmp_path / "run"
     out = navlab_rl(artifacts[1], run, "ppo.collector=ray", *WORKERS)
     assert out.returncode == 0, out.stderr[-2000:]

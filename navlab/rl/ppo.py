@@ -39,7 +39,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
-from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector
+from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector, WeightUpdaterBase
 from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
 from torchrl.envs import EnvBase
 from torchrl.objectives import ClipPPOLoss
@@ -447,6 +447,32 @@ class _RayWorkerCollector(Collector):
         return type(self).__name__
 
 
+class _ObjectStoreWeights(WeightUpdaterBase):
+    """``RayCollector``'s weight updates through Ray's object store: one ``ray.put`` of the
+    driver's weights, loaded by every actor before ``update_policy_weights_`` returns.
+    (RayCollector's default opens a gloo process group whose 60 s rendezvous fails when
+    busy cores starve the actors, which Ray runs at nice 15.) Made before the collector's
+    actors exist, so it reads them, and the weights, from the collector it is registered in.
+    """
+
+    def all_worker_ids(self) -> list[int]:
+        return list(range(len(self.collector.remote_collectors)))
+
+    def _get_server_weights(self) -> Any:
+        import ray
+
+        return ray.put(self.collector.policy_weights.data)
+
+    def _maybe_map_weights(self, server_weights: Any) -> Any:
+        return server_weights
+
+    def _sync_weights_with_worker(self, *, worker_id: int, server_weights: Any) -> None:
+        import ray
+
+        actor = self.collector.remote_collectors[worker_id]
+        ray.get(actor.update_policy_weights_.remote(server_weights))
+
+
 def _make_collector(
     env: EnvBase,
     worker_env: Callable[[], EnvBase] | None,
@@ -499,6 +525,7 @@ def _ray_collector(
         collector_kwargs={"auto_register_policy_transforms": False},
         **common,
         sync=True,  # one batch from every actor per iteration, like multi_sync
+        weight_updater=_ObjectStoreWeights(),
         ray_init_config={
             "address": cfg.ray_address,
             "include_dashboard": False,
