@@ -84,6 +84,9 @@ def _setup(threads: int | None) -> None:
     torch.set_num_threads(threads or (int(omp) if omp.isdigit() else 0) or os.cpu_count() or 1)
     # Lightning 2.6 on torch 2.14 warns about its own use of a torch pytree API on every run.
     warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\)")
+    # ... and that a mid-epoch resume is unreliable: navlab's datamodules give a resumed epoch
+    # the rest of the batches it would have had (datamodules/atari_play.py, EpochBatches).
+    warnings.filterwarnings("ignore", message=r"You're resuming from a checkpoint that ended")
     # Lightning adds its own stderr handler and still propagates to Hydra's: every line twice.
     logging.getLogger("lightning").handlers.clear()
     # ... and advertises a cloud service at the start of every fit.
