@@ -89,8 +89,8 @@ stages:
       - figure.panels: ${splits}
       - figure.title="Fig. 2.5 road-class accuracy and BEV reconstruction, frozen encoders"
 scales:
-  # Nature-CNN on 3,000-frame splits, 300 steps: ~55 s per pretraining or decoder fit (README's
-  # measurement at these sizes, 2 cores); the recording and the eval jobs: not measured.
+  # Nature-CNN on 3,000-frame splits, 300 steps. Measured (2 cores, 2026-12-15): 6 min 10 s in
+  # all; 10 pretrainings 178 s, 4 decoder fits 106 s, 16 evals 50 s (docs/figures.md).
   cpu:
     data: [data.frames_per_split=3000]
     shifted: [data.per_class=100]

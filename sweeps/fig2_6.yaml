@@ -106,9 +106,9 @@ stages:
       - figure.seeds: ${seeds}
       - figure.title="Fig. 2.6 ASC / TSC ablation over test sequences"
 scales:
-  # Nature-CNN on 3,000-frame splits, 300 steps: ~55 s per pretraining or decoder fit (README's
-  # measurement at these sizes, 2 cores); the memory model (300 steps of 16 windows of 32), the
-  # recording and the eval jobs: not measured.
+  # Nature-CNN on 3,000-frame splits, 300 steps; the memory model 300 steps of 16 windows of 32.
+  # Measured (2 cores, 2026-12-15): 10 min 35 s in all; 4 pretrainings 166 s, 2 decoder fits
+  # 165 s, 4 memories 137 s, 16 evals 143 s (docs/figures.md).
   cpu:
     data: [data.frames_per_split=3000]
     pretrain: [trainer.max_steps=300, trainer.max_epochs=-1, optimizer.lr=1e-3]

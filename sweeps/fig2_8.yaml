@@ -140,9 +140,9 @@ stages:
       - figure.seeds: ${seeds}
       - figure.title="Fig. 2.8 A* planning on each encoder's BEV"
 scales:
-  # Nature-CNN on 3,000-frame splits, 300 steps: ~55 s per pretraining or decoder fit (README's
-  # measurement at these sizes, 2 cores); PPO (ppo=cpu) 20,480 frames in 8 envs of the training
-  # towns, discrete (throttle, steer) pairs, and 20 planning episodes per job: not measured.
+  # Nature-CNN on 3,000-frame splits, 300 steps; PPO (ppo=cpu) 20,480 frames in 8 envs of the
+  # training towns, discrete (throttle, steer) pairs. Measured (2 cores, 2026-12-15): 20 min 43 s
+  # in all; 8 pretrainings 171 s, 8 PPO runs 559 s, 175 s a planning stage (docs/figures.md).
   cpu:
     skip: [clip, rl/clip_rn50, plan/clip_rn50]
     data: [data.frames_per_split=3000]

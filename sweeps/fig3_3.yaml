@@ -47,7 +47,9 @@ stages:
       - figure.panels: ${games}
       - figure.title="Fig. 3.3 Atari, frozen encoders"
 scales:
-  cpu:      # ~1.5 min per pretraining, ~3 min per PPO run on 2 cores
+  # Measured (2 cores, 2026-12-15): ~72 s a pretraining, 213 s a PPO run alone or 97 s a run
+  # with -- hydra/launcher=joblib (2 at a time): about 1 h 50 min in all (docs/figures.md).
+  cpu:
     data: [data.frames_per_game=30000, data.shard_size=5000]
     pretrain: [experiment=atari_quickstart]
     rl: [ppo=cpu, ppo.total_frames=102400]

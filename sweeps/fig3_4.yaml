@@ -60,7 +60,9 @@ stages:
       - figure.panels: ${cities}
       - figure.title="Fig. 3.4 navigation, frozen encoders"
 scales:
-  cpu:      # synthetic cities; ~35 s per pretraining (300 steps), ~15 s per 8k-frame PPO run
+  # Synthetic cities. Measured (2 cores, 2026-12-15) with -- hydra/launcher=joblib: 10
+  # pretrainings 396 s, 60 PPO runs a median 96 s each (2 at a time): about 1 h (docs/figures.md).
+  cpu:
     pretrain: [trainer.max_steps=300]
     rl: [ppo.total_frames=51200, ppo.eval_every=0]
   thesis:

@@ -81,9 +81,10 @@ stages:
       - figure.panels: ${cities}
       - figure.title="Fig. 3.6 navigation, frozen VEP vs end-to-end"
 scales:
-  # ~35 s per pretraining (300 steps); PPO runs ~620 steps/s on the frozen encoder and ~53 end
-  # to end, so the e2e runs are most of the sweep. 16,384 frames: the 8 envs end their 700-step
-  # episodes three times (8,192 frames ended them once: one point a run, no curve).
+  # PPO runs ~620 steps/s on the frozen encoder and ~50 end to end, so the e2e runs are most of
+  # the sweep (measured, 2 cores, 2026-12-15: 22 of its 27 min 15 s; docs/figures.md). 16,384
+  # frames: the 8 envs end their 700-step episodes three times (8,192 ended them once: one point
+  # a run, no curve).
   cpu:
     pretrain: [trainer.max_steps=300]
     rl: [ppo.total_frames=16384, ppo.eval_every=0]

@@ -122,8 +122,8 @@ stages:
       - figure.panels: ${cities}
       - figure.title="Fig. 3.7b VEP vs TCN and TCN+ at equal batch and iterations"
 scales:
-  # 5,000 play frames per city: an epoch is ~280 steps of 32 on 2 cities (~35 s, as fig3_4's 300
-  # steps), ~560 on 4; PPO 20,480 frames (~30 s at README's 688 steps/s). Not measured as a whole.
+  # 5,000 play frames per city: an epoch is ~280 steps of 32 on 2 cities, ~560 on 4; PPO 20,480
+  # frames. Measured (2 cores, 2026-12-15): 26 min 13 s in all (docs/figures.md).
   cpu:
     play: [data.frames_per_city=5000]
     rl_early_stop: [ppo.total_frames=20480, ppo.eval_every=0]

@@ -185,8 +185,8 @@ stages:
       - figure.panels: ${cities}
       - figure.title="Fig. 3.8 quality of play data (VEP, frozen)"
 scales:
-  # 10,000 play frames per city; 300 pretraining steps (~35 s, as fig3_4); PPO 20,480 frames
-  # (~30 s at README's 688 steps/s). Not measured as a whole.
+  # 10,000 play frames per city; 300 pretraining steps; PPO 20,480 frames. Measured (2 cores,
+  # 2026-12-15): 21 min 55 s in all; 12 pretrainings 430 s, 24 PPO runs 723 s (docs/figures.md).
   cpu:
     play/steps_lt400: [data.frames_per_city=10000]
     play/steps_500_800: [data.frames_per_city=10000]
