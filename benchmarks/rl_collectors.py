@@ -13,7 +13,6 @@ on fewer they take turns with it.
 
 from __future__ import annotations
 
-import csv
 import functools
 import importlib.util
 import os
@@ -23,15 +22,13 @@ from pathlib import Path
 import torch
 
 from benchmarks.rl_ppo import (
-    EPOCHS,
-    FRAMES_PER_BATCH,
     GAME,
-    LR,
-    MINIBATCH,
     NAVLAB_ENVS,
     NUM_STACK,
     _frozen_cnn,
     _threads,
+    ppo_config,
+    steady_span,
 )
 
 WORKERS = 2
@@ -52,20 +49,11 @@ def _env(num_envs: int, seed: int):
 
 
 def _train(collector: str, tmp: Path) -> dict:
-    from navlab.rl import PPOConfig, train_ppo
+    from navlab.rl import train_ppo
 
-    cfg = PPOConfig(
-        total_frames=BATCHES * FRAMES_PER_BATCH,
-        frames_per_batch=FRAMES_PER_BATCH,
-        minibatch_size=MINIBATCH,
-        epochs=EPOCHS,
-        lr=LR,
-        checkpoint_every=10**6,
-        eval_every=0,
-        collector=collector,
-        collector_workers=1 if collector == "single" else WORKERS,
-    )
-    worker_env = functools.partial(_env, NAVLAB_ENVS // WORKERS, 0)
+    workers = 1 if collector == "single" else WORKERS
+    cfg = ppo_config(BATCHES, collector=collector, collector_workers=workers)
+    worker_env = functools.partial(_env, NAVLAB_ENVS // workers, 0)
     with _threads(1):
         torch.manual_seed(0)
         start = time.perf_counter()
@@ -76,15 +64,12 @@ def _train(collector: str, tmp: Path) -> dict:
             worker_env=None if collector == "single" else worker_env,
         )
         total_s = time.perf_counter() - start
-    with open(summary["metrics"]) as f:
-        rows = list(csv.DictReader(f))
-    first, last = rows[0], rows[-1]
+    rate, steady_s = steady_span(summary["metrics"])
     return {
-        "train_steps_per_s": (int(last["frames"]) - int(first["frames"]))
-        / (float(last["wall_s"]) - float(first["wall_s"])),
-        "other_s": total_s - (float(last["wall_s"]) - float(first["wall_s"])),
-        "workers": cfg.collector_workers,
-        "envs_per_worker": NAVLAB_ENVS // cfg.collector_workers,
+        "train_steps_per_s": rate,
+        "other_s": total_s - steady_s,
+        "workers": workers,
+        "envs_per_worker": NAVLAB_ENVS // workers,
     }
 
 

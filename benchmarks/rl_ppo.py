@@ -95,32 +95,45 @@ def _navlab_env(cnn: nn.Module, seed: int):
     )
 
 
-def _navlab(cnn: nn.Module, tmp: Path) -> dict:
-    """navlab's training and collection-only steps/s, one torch thread."""
-    from torchrl.collectors import Collector
+def ppo_config(batches: int, **overrides):
+    """The ``PPOConfig`` of these runs: ``batches`` of ``FRAMES_PER_BATCH``, no evaluations."""
+    from navlab.rl import PPOConfig
 
-    from navlab.rl import PPOConfig, make_heads, train_ppo
-
-    cfg = PPOConfig(
-        total_frames=NAVLAB_BATCHES * FRAMES_PER_BATCH,
+    return PPOConfig(
+        total_frames=batches * FRAMES_PER_BATCH,
         frames_per_batch=FRAMES_PER_BATCH,
         minibatch_size=MINIBATCH,
         epochs=EPOCHS,
         lr=LR,
         checkpoint_every=10**6,
         eval_every=0,
+        **overrides,
     )
+
+
+def steady_span(metrics: str | Path) -> tuple[float, float]:
+    """(steps/s, seconds) of a run's ``metrics.csv`` from its first row to its last: the run
+    without its first batch."""
+    with open(metrics) as f:
+        rows = list(csv.DictReader(f))
+    first, last = rows[0], rows[-1]
+    seconds = float(last["wall_s"]) - float(first["wall_s"])
+    return (int(last["frames"]) - int(first["frames"])) / seconds, seconds
+
+
+def _navlab(cnn: nn.Module, tmp: Path) -> dict:
+    """navlab's training and collection-only steps/s, one torch thread."""
+    from torchrl.collectors import Collector
+
+    from navlab.rl import make_heads, train_ppo
+
+    cfg = ppo_config(NAVLAB_BATCHES)
     counter = _ImageCounter(cnn)
     with _threads(1):
         torch.manual_seed(0)
         summary = train_ppo(_navlab_env(cnn, seed=0), cfg, tmp / "navlab")
         images_per_step = counter.images / summary["frames"]
-        with open(summary["metrics"]) as f:
-            rows = list(csv.DictReader(f))
-        first, last = rows[0], rows[-1]
-        train_rate = (int(last["frames"]) - int(first["frames"])) / (
-            float(last["wall_s"]) - float(first["wall_s"])
-        )
+        train_rate, _ = steady_span(summary["metrics"])
 
         env = _navlab_env(cnn, seed=1)
         actor, _ = make_heads(env)
