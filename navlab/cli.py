@@ -87,6 +87,9 @@ def _setup(threads: int | None) -> None:
     # ... and that a mid-epoch resume is unreliable: navlab's datamodules give a resumed epoch
     # the rest of the batches it would have had (datamodules/atari_play.py, EpochBatches).
     warnings.filterwarnings("ignore", message=r"You're resuming from a checkpoint that ended")
+    # ... and about modules in eval mode: a frozen encoder (objective.freeze_encoder) stays in
+    # eval mode on purpose, keeping the artifact's batch-norm statistics.
+    warnings.filterwarnings("ignore", message=r"Found \d+ module\(s\) in eval mode")
     # Lightning adds its own stderr handler and still propagates to Hydra's: every line twice.
     logging.getLogger("lightning").handlers.clear()
     # ... and advertises a cloud service at the start of every fit.
