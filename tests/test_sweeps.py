@@ -1,5 +1,6 @@
 """navlab-sweep: every sweep file of sweeps/ loads for each scale, and every stage's command
-composes with the root config of its console script (first value of each swept parameter)."""
+composes with the root config of its console script (first value of each swept parameter),
+with resume=auto wherever that command takes it."""
 
 from __future__ import annotations
 
@@ -51,6 +52,8 @@ def test_every_stage_of_every_scale_composes(compose_cfg, name):
             overrides = _first_job(command.argv, spec.get("params") or {})
             cfg = compose_cfg(root, overrides)
             assert cfg.task_name, (name, scale, command.name)
+            if "resume" in cfg:  # a re-run sweep skips its finished jobs, resumes the others
+                assert cfg.resume == "auto", (name, scale, command.name)
 
 
 def test_dry_run_prints_each_stage_and_bad_sweeps_are_one_line(tmp_path, capsys):
