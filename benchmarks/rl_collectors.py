@@ -53,7 +53,9 @@ def _train(collector: str, tmp: Path) -> dict:
 
     workers = 1 if collector == "single" else WORKERS
     cfg = ppo_config(BATCHES, collector=collector, collector_workers=workers)
-    worker_env = functools.partial(_env, NAVLAB_ENVS // workers, 0)
+    worker_env = (
+        None if collector == "single" else functools.partial(_env, NAVLAB_ENVS // workers, 0)
+    )
     with _threads(1):
         torch.manual_seed(0)
         start = time.perf_counter()
@@ -61,7 +63,7 @@ def _train(collector: str, tmp: Path) -> dict:
             _env(NAVLAB_ENVS, 0),
             cfg,
             tmp / collector,
-            worker_env=None if collector == "single" else worker_env,
+            worker_env=worker_env,
         )
         total_s = time.perf_counter() - start
     rate, steady_s = steady_span(summary["metrics"])

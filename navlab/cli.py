@@ -782,14 +782,6 @@ DATA_BUILDERS: dict[str, Callable[[DictConfig], dict[str, str]]] = {
 }
 
 
-def _outputs_exist(run_dir: Path) -> bool:
-    """Whether every dataset that the data run in ``run_dir`` made is still on disk."""
-    import json
-
-    outputs = json.loads((run_dir / "manifest.json").read_text())["outputs"]
-    return all(Path(path).exists() for path in outputs.values())
-
-
 @hydra.main(version_base="1.3", config_path=CONF, config_name="data")
 @_reports_errors
 def data(cfg: DictConfig) -> None:
@@ -812,7 +804,9 @@ def data(cfg: DictConfig) -> None:
     }
     config = {"seed": cfg.seed, "data": recording}
     run_dir = Path(cfg.paths.output_dir)
-    if cfg.resume == AUTO and finished_run(run_dir, config) and _outputs_exist(run_dir):
+    done = finished_run(run_dir, config) if cfg.resume == AUTO else None
+    # Skipped only while every dataset it made is still on disk.
+    if done is not None and all(Path(p).exists() for p in done["outputs"].values()):
         log.info("%s: finished with these settings; nothing to do", run_dir)
         print(f"finished already: {run_dir}")
         return

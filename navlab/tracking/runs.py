@@ -55,23 +55,24 @@ def find_resume_dir(
     return run
 
 
-def finished_run(run_dir: str | Path, config: Mapping[str, Any]) -> bool:
-    """Whether ``run_dir`` holds a finished run (its ``manifest.json``) of ``config``.
+def finished_run(run_dir: str | Path, config: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The manifest of the finished run of ``config`` that ``run_dir`` holds (its
+    ``manifest.json``), or None when it holds none.
 
     Raises:
         FileExistsError: it finished with other settings (the message lists them).
     """
-    manifest = Path(run_dir) / "manifest.json"
-    if not manifest.is_file():
-        return False
-    done = json.loads(manifest.read_text()).get("config", {})
-    changes = config_changes(done, config)
+    path = Path(run_dir) / "manifest.json"
+    if not path.is_file():
+        return None
+    manifest = json.loads(path.read_text())
+    changes = config_changes(manifest.get("config", {}), config)
     if changes:
         raise FileExistsError(
             f"{run_dir} holds a finished run with other settings: {'; '.join(changes)}; "
             "write elsewhere (hydra.run.dir=... or hydra.sweep.dir=...)"
         )
-    return True
+    return manifest
 
 
 def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:
