@@ -49,9 +49,12 @@ checkpoint:
 threads: null  # torch threads; null = OMP_NUM_THREADS where set (joblib workers), else every core
 # After training: a linear probe from the frozen embedding to the return, per game, fitted on the
 # game's training episodes and scored (R^2) on its held-out episodes; PCA plots beside it.
+# A game outside data.games is the transfer probe (thesis ch. 3: DemonAttack + SpaceInvaders
+# serve Phoenix, AirRaid, Carnival, BeamRider): record its play data with navlab-data first.
 probe:
   enabled: true
-  games: null   # null: the training games; a list, e.g. [Phoenix, AirRaid]: recorded held-out games
+  games: null   # null: the training games; a list, any mix, e.g. [SpaceInvaders, Phoenix, AirRaid]
+  test_fraction: 0.5   # a held-out game: share of its episodes scored (the rest fit the probe)
   max_frames: 10000
   gamma: 0.95
   truncate: true

@@ -174,10 +174,28 @@ def _fit(cfg: DictConfig, module, datamodule, run_dir: Path, resume: bool) -> di
     return sizes
 
 
-def _probe(cfg: DictConfig, artifact: Path, datamodule, run_dir: Path) -> dict:
-    """Value probe of the written encoder on the held-out episodes of each game; prints a table.
+def _probe(
+    cfg: DictConfig, artifact: Path, datamodule, run_dir: Path
+) -> tuple[dict, dict[str, str]]:
+    """Value probe of the written encoder per game of ``probe.games``; prints a table.
 
-    The games are the training data's (``datamodule``) unless ``probe.games`` names others.
+    A game of the training data (``data.games``) is fit on its training episodes and scored on
+    its validation episodes, which pretraining never trains on. Any other game is a transfer
+    probe: its play data was recorded but never pretrained on, and its episodes are split by a
+    seeded draw of ``probe.test_fraction`` of them for scoring. Each result names its game's
+    dataset hash and whether the encoder was pretrained on that game; a held-out game whose
+    recording is one the encoder was pretrained on is refused.
+
+    Args:
+        cfg: navlab-pretrain's config.
+        artifact: the written encoder.pt.
+        datamodule: the training data's datamodule, or None when no training game is probed
+            and the objective does not train.
+        run_dir: where the PCA pictures go.
+
+    Returns:
+        (game -> probe result, input hashes: ``probe:<game>`` -> the dataset hash of each
+        probed game, ``dataset:<game>`` -> that of each game the encoder was pretrained on).
     """
     from hydra.utils import instantiate
 
@@ -185,33 +203,68 @@ def _probe(cfg: DictConfig, artifact: Path, datamodule, run_dir: Path) -> dict:
     from navlab.probes import probe_play
 
     p = cfg.probe
-    if p.games is not None:
-        datamodule = instantiate(cfg.data.datamodule, games=list(p.games))
-    train, held_out = datamodule.split()
-    results = probe_play(
-        load_encoder(artifact),
-        datamodule.prepare(),
-        train,
-        held_out,
-        task_names=list(datamodule.games),
-        frame_stack=datamodule.frame_stack,
-        max_frames=p.max_frames,
-        seed=cfg.seed,
-        plot_dir=run_dir,
-        gamma=p.gamma,
-        truncate=p.truncate,
-        truncate_gap=p.truncate_gap,
-    )
-    for game in datamodule.games:
+    training = list(cfg.data.games)
+    games = training if p.games is None else list(p.games)
+    heldout = [g for g in games if g not in training]
+    pretrained = {}
+    if cfg.objective.train:
+        member_hashes = (d.content_hash for d in datamodule.prepare().datasets)
+        pretrained = dict(zip(datamodule.games, member_hashes, strict=True))
+    sources = []
+    if len(heldout) < len(games):  # the training games' own split; kept: those asked for
+        sources.append(datamodule)
+    if heldout:
+        if not 0.0 < p.test_fraction < 1.0:
+            raise ValueError(f"probe.test_fraction: expected (0, 1), got {p.test_fraction}")
+        sources.append(
+            instantiate(cfg.data.datamodule, games=heldout, val_fraction=p.test_fraction)
+        )
+    encoder = load_encoder(artifact)
+    results, hashes = {}, {}
+    for source in sources:
+        frames = source.prepare()
+        for game, dataset in zip(source.games, frames.datasets, strict=True):
+            same = [g for g, h in pretrained.items() if h == dataset.content_hash]
+            if game in heldout and same:
+                raise ValueError(
+                    f"probe.games: {game}'s play data ({dataset.root}) is the recording of "
+                    f"{same[0]} that the encoder was pretrained on; record the held-out game "
+                    f"on its own (navlab-data data.games=[{game}])"
+                )
+            hashes[f"probe:{game}"] = dataset.content_hash
+        train, held_out = source.split()
+        found = probe_play(
+            encoder,
+            frames,
+            train,
+            held_out,
+            task_names=list(source.games),
+            frame_stack=source.frame_stack,
+            max_frames=p.max_frames,
+            seed=cfg.seed,
+            plot_dir=run_dir,
+            gamma=p.gamma,
+            truncate=p.truncate,
+            truncate_gap=p.truncate_gap,
+        )
+        for game, r in found.items():
+            r["dataset"] = hashes[f"probe:{game}"]
+            r["pretrained_on"] = game in pretrained
+            results[game] = r
+    results = {g: results[g] for g in games if g in results}
+    hashes = {f"probe:{g}": hashes[f"probe:{g}"] for g in games}
+    hashes.update({f"dataset:{g}": h for g, h in pretrained.items()})
+    for game in games:
         r = results.get(game)
         if r is None:
             print(f"value probe {game}: skipped (too few rewarded frames on a side)")
         else:
+            role = "pretrained on" if r["pretrained_on"] else "held out of pretraining"
             print(
-                f"value probe {game}: held-out R^2 {r['r2']:.4f} "
+                f"value probe {game} ({role}): held-out R^2 {r['r2']:.4f} "
                 f"({r['fit_frames']} fit / {r['test_frames']} held-out frames)"
             )
-    return results
+    return results, hashes
 
 
 @hydra.main(version_base="1.3", config_path=CONF, config_name="pretrain")
@@ -245,8 +298,9 @@ def pretrain(cfg: DictConfig) -> None:
         freeze_encoder=cfg.objective.get("freeze_encoder", False),
     )
     bev_probe = cfg.data.get("bev_probe")
-    datamodule, dataset_hash, sizes, probe = None, None, {}, {}
-    if cfg.objective.train or (cfg.probe.enabled and (bev_probe or cfg.probe.games is None)):
+    datamodule, dataset_hash, sizes, probe, probed = None, None, {}, {}, {}
+    probes_training = cfg.probe.games is None or set(cfg.probe.games) & set(cfg.data.games)
+    if cfg.objective.train or (cfg.probe.enabled and (bev_probe or probes_training)):
         datamodule = instantiate(cfg.data.datamodule)
         dataset_hash = datamodule.prepare().content_hash
     if cfg.objective.train:
@@ -265,13 +319,13 @@ def pretrain(cfg: DictConfig) -> None:
     if cfg.probe.enabled and bev_probe:
         probe = _bev_probe(cfg, module.encoder, heads, run_dir, dataset_hash)
     elif cfg.probe.enabled:
-        probe = _probe(cfg, artifact, datamodule, run_dir)
+        probe, probed = _probe(cfg, artifact, datamodule, run_dir)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
     write_run_manifest(
         run_dir,
         task="pretrain",
         config=OmegaConf.to_container(cfg, resolve=True),
-        inputs={"dataset": dataset_hash} if dataset_hash else {},
+        inputs={**({"dataset": dataset_hash} if dataset_hash else {}), **probed},
         outputs={
             "encoder": str(artifact),
             **{name: str(path) for name, (path, _) in heads.items()},

@@ -1,8 +1,9 @@
 """``navlab-quickstart`` (``make demo``): the whole VEP pipeline, small, as navlab CLI commands.
 
-Stages: record play data of the pretraining games (``navlab-data``), pretrain one encoder per
-objective on it (``navlab-pretrain``), train frozen-encoder PPO on a held-out game on each
-(``navlab-rl``), and write the report (``navlab-figure figure=quickstart``). Every stage is a
+Stages: record play data of the pretraining games and of the held-out game (``navlab-data``),
+pretrain one encoder per objective on the pretraining games and probe it on all of them
+(``navlab-pretrain``), train frozen-encoder PPO on the held-out game on each (``navlab-rl``),
+and write the report (``navlab-figure figure=quickstart``). Every stage is a
 command a user could type; each is printed before it runs. A stage whose run directory already
 holds a finished run made by the same command is skipped, an unfinished one is resumed, and one
 made by another command is an error (so a re-run never mixes settings).
@@ -40,6 +41,8 @@ def plan(cfg: DictConfig) -> list[Stage]:
     out, bin_dir = Path(cfg.out), Path(sys.executable).parent
     data_dir = out / "data"
     games, seed = f"data.games={_listing(cfg.games)}", f"seed={cfg.seed}"
+    # The held-out game's play data too: the value probe scores it, pretraining never reads it.
+    probed = _listing([*cfg.games, *([cfg.rl_game] if cfg.rl_game not in cfg.games else [])])
 
     def command(program: str, log_dir: Path, *args: str) -> list[str]:
         return [str(bin_dir / program), *args, f"hydra.run.dir={log_dir}"]
@@ -51,7 +54,7 @@ def plan(cfg: DictConfig) -> list[Stage]:
                 "navlab-data",
                 data_dir / "log",
                 f"paths.data_dir={data_dir}",
-                games,
+                f"data.games={probed}",
                 f"data.frames_per_game={cfg.frames_per_game}",
                 seed,
                 *cfg.data,
@@ -60,7 +63,8 @@ def plan(cfg: DictConfig) -> list[Stage]:
     ]
     for name in cfg.encoders:
         run = out / "pretrain" / name
-        args = (f"objective={name}", f"paths.data_dir={data_dir}", games, seed, *cfg.pretrain)
+        args = (f"objective={name}", f"paths.data_dir={data_dir}", games, f"probe.games={probed}")
+        args = (*args, seed, *cfg.pretrain)
         stages.append(
             Stage(
                 f"pretrain {name}",

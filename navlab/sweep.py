@@ -15,7 +15,9 @@ File keys: ``figure`` (its name, also the runs' ``tags.figure``), ``out`` (the s
 directory), ``scale`` (which entry of ``scales`` to use: ``cpu`` is sized for 2 CPU cores,
 ``thesis`` has the thesis's sizes), any lists the stages interpolate (``seeds``, ``methods``,
 ``games``, ...), ``stages`` (name -> ``command``, ``params``, ``overrides``: strings or one-key
-mappings such as ``{data.cities: ${cities}}`` for list values, ``subdir``) and
+mappings such as ``{data.cities: ${cities}}`` for list values, ``subdir``, and ``dir``: the
+directory under ``out`` its runs go to, the stage's name by default, so that e.g. the floor and
+ceiling runs of a figure join its ``rl`` runs) and
 ``scales`` (scale -> stage name -> overrides added to that stage, and ``values``: top-level keys
 the scale sets, such as the thesis's cities (the command line overrides both); ``skip``: stages
 it does without, such as making synthetic cities). Values are
@@ -29,6 +31,7 @@ OmegaConf; write ``\\${...}`` for what the job's own Hydra config must resolve (
 from __future__ import annotations
 
 import argparse
+import re
 import shlex
 import subprocess
 import sys
@@ -42,7 +45,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
-STAGE_KEYS = {"command", "params", "overrides", "subdir"}
+STAGE_KEYS = {"command", "params", "overrides", "subdir", "dir"}
 VALUES = "values"  # scales.<scale>.values: top-level keys that scale sets (e.g. cities)
 SKIP = "skip"  # scales.<scale>.skip: stages that scale does without
 
@@ -112,15 +115,25 @@ def _values(values: Any) -> str:
     return str(values)
 
 
+def _hydra_value(value: Any) -> str:
+    """A value in Hydra's override grammar: lists ``[a,b]``, mappings ``{key:value}``, and a
+    string quoted (``"..."``, with ``\\`` and ``"`` escaped) unless it is a plain word."""
+    if isinstance(value, list):
+        return "[" + ",".join(_hydra_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ",".join(f"{k}:{_hydra_value(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, str) and not re.fullmatch(r"[\w./-]+", value):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    return str(value)
+
+
 def _override(item: Any) -> str:
     """An override of a stage: a string as it is, or a one-key mapping ``{key: value}`` with a
-    list value written as Hydra reads one (``key=[a,b]``)."""
+    list or mapping value written as Hydra reads one (``key=[a,b]``, ``key=[{a:1}]``)."""
     if not isinstance(item, dict):
         return str(item)
     ((key, value),) = item.items()
-    if isinstance(value, list):
-        value = "[" + ",".join(str(v) for v in value) + "]"
-    return f"{key}={value}"
+    return f"{key}={_hydra_value(value)}"
 
 
 def stage_commands(sweep: dict[str, Any], extra: list[str] = ()) -> list[StageCommand]:
@@ -142,14 +155,15 @@ def stage_commands(sweep: dict[str, Any], extra: list[str] = ()) -> list[StageCo
             argv += [f"{key}={_values(values)}" for key, values in params.items()]
         argv += [_override(o) for o in spec.get("overrides") or []]
         argv += [_override(o) for o in scale.get(name) or []]
+        where = out / spec.get("dir", name)
         if not spec["command"].startswith("navlab-"):  # e.g. python -m benchmarks.run NAME
-            commands.append(StageCommand(name, argv, out / name))
+            commands.append(StageCommand(name, argv, where))
             continue
         if params:
-            argv += [f"hydra.sweep.dir={out / name}", f"hydra.sweep.subdir={spec['subdir']}"]
+            argv += [f"hydra.sweep.dir={where}", f"hydra.sweep.subdir={spec['subdir']}"]
         else:
-            argv.append(f"hydra.run.dir={out / name}")
-        commands.append(StageCommand(name, [*argv, *extra], out / name))
+            argv.append(f"hydra.run.dir={where}")
+        commands.append(StageCommand(name, [*argv, *extra], where))
     return commands
 
 

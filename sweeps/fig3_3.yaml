@@ -1,12 +1,18 @@
 # Thesis Fig. 3.3: frozen-encoder PPO on the six Atari shooters, one curve per pretraining method
 # (VEP, TCN, SOM, VIP, Random), mean over seeds with a 95% band.
-# Pretraining on play data of the two training games; PPO on each of the six games.
+# Pretraining on play data of the two training games; PPO on each of the six games. Play data of
+# the four held-out games is recorded too, never pretrained on: each pretraining's value probe
+# scores every game (the transfer probe, table probe/), and the claims table gives each thesis
+# claim a verdict from paired differences over seeds (claims/claims.md).
 #   navlab-sweep fig3_3 [scale=thesis] ['seeds=[0,1,2]'] [-- hydra/launcher=joblib]
 figure: fig3_3
 out: outputs/sweeps/${figure}
 scale: cpu
-seeds: [0, 1]
+seeds: [0, 1, 2, 3, 4]
 methods: [vep, tcn, som, vip, random]
+rl_methods: [vep, tcn, som, vip, random, random_policy, e2e]   # with the floor and the ceiling
+train_games: [DemonAttack, SpaceInvaders]
+heldout_games: [Phoenix, AirRaid, Carnival, BeamRider]
 games: [DemonAttack, SpaceInvaders, Phoenix, AirRaid, Carnival, BeamRider]
 stages:
   data:
@@ -14,7 +20,7 @@ stages:
     overrides:
       - data=atari_play
       - resume=auto
-      - data.games=[DemonAttack,SpaceInvaders]
+      - {data.games: "${games}"}
       - paths.data_dir=${out}/data
   pretrain:
     command: navlab-pretrain
@@ -22,10 +28,22 @@ stages:
     subdir: \${tags.method}-s\${seed}
     overrides:
       - paths.data_dir=${out}/data
-      - data.games=[DemonAttack,SpaceInvaders]
+      - {data.games: "${train_games}"}
+      - {probe.games: "${games}"}
       - tags.figure=${figure}
       - tags.method=\${hydra:runtime.choices.objective}
       - resume=auto
+  probe:
+    command: navlab-figure
+    overrides:
+      - figure=tables
+      - runs=${out}/pretrain
+      - out=${out}/probe
+      - figure.file=manifest.json
+      - figure.values=[outputs.probe.Phoenix.r2,outputs.probe.AirRaid.r2,outputs.probe.Carnival.r2,outputs.probe.BeamRider.r2,outputs.probe.DemonAttack.r2,outputs.probe.SpaceInvaders.r2]
+      - figure.methods: ${methods}
+      - figure.seeds: ${seeds}
+      - figure.title="Fig. 3.3 value probe R^2 on held-out episodes (Phoenix, AirRaid, Carnival, BeamRider never pretrained on)"
   rl:
     command: navlab-rl
     params: {tags.method: "${methods}", env.game: "${games}", seed: "${seeds}"}
@@ -36,16 +54,80 @@ stages:
       - tags.figure=${figure}
       - tags.task=\${env.game}
       - resume=auto
+  floor:   # the uniform random policy, through the same env and PPO loop, never updated
+    command: navlab-rl
+    params: {env.game: "${games}", seed: "${seeds}"}
+    dir: rl
+    subdir: random_policy-\${tags.task}-s\${seed}
+    overrides:
+      - env=atari
+      - encoder.artifact=${out}/pretrain/random-s\${seed}/encoder.pt
+      - ppo.learn=false
+      - ppo.eval_every=0
+      - tags.method=random_policy
+      - tags.figure=${figure}
+      - tags.task=\${env.game}
+      - resume=auto
+  ceiling:   # the end-to-end baseline: the same network, trained on the game's own frames
+    command: navlab-rl
+    params: {env.game: "${games}", seed: "${seeds}"}
+    dir: rl
+    subdir: e2e-\${tags.task}-s\${seed}
+    overrides:
+      - env=atari
+      - encoder=e2e
+      - tags.method=e2e
+      - tags.figure=${figure}
+      - tags.task=\${env.game}
+      - resume=auto
   figure:
     command: navlab-figure
     overrides:
       - figure=curves
       - runs=${out}/rl
       - figure.panel_by=[tags.task]
-      - figure.methods: ${methods}
+      - figure.methods: ${rl_methods}
       - figure.seeds: ${seeds}
       - figure.panels: ${games}
       - figure.title="Fig. 3.3 Atari, frozen encoders"
+  claims:
+    command: navlab-figure
+    overrides:
+      - figure=claims
+      - runs=${out}
+      - out=${out}/claims
+      - figure.title="Fig. 3.3 claims"
+      - figure.claims:
+          - claim: "VEP learns representations that relate to general objectives and generalize to the out-of-distribution (value probe R^2 on unseen games)"
+            source: pretrain
+            metric: outputs.probe.{panel}.r2
+            file: manifest.json
+            method: vep
+            baselines: [tcn, som, vip, random]
+            panels: ${heldout_games}
+          - claim: "the pretrained encoder is able to outperform baselines on the in-distribution"
+            source: rl
+            metric: auc
+            panel_by: [tags.task]
+            method: vep
+            baselines: [tcn, som, vip, random]
+            panels: ${train_games}
+          - claim: "This margin is increased in the transfer experiments (VEP beats the baselines on unseen games)"
+            source: rl
+            metric: auc
+            panel_by: [tags.task]
+            method: vep
+            baselines: [tcn, som, vip, random]
+            panels: ${heldout_games}
+          - claim: "most notably on Phoenix, with nearly 2x improvement over baselines (up to 2x on unseen games)"
+            source: rl
+            metric: final
+            panel_by: [tags.task]
+            method: vep
+            baselines: [tcn, som, vip, random]
+            panels: ${heldout_games}
+            kind: ratio
+            ratio: 2.0
 scales:
   # Measured (2 cores, 2026-12-15): ~72 s a pretraining, 213 s a PPO run alone or 97 s a run
   # with -- hydra/launcher=joblib (2 at a time): about 1 h 50 min in all (docs/figures.md).
@@ -53,7 +135,11 @@ scales:
     data: [data.frames_per_game=30000, data.shard_size=5000]
     pretrain: [experiment=atari_quickstart]
     rl: [ppo=cpu, ppo.total_frames=102400]
+    floor: [ppo=cpu, ppo.total_frames=102400]
+    ceiling: [ppo=cpu, ppo.total_frames=102400]
   thesis:   # play data of 100k frames per game, upstream RLlib PPO sizes (25M frames)
     data: [data.frames_per_game=100000]
     pretrain: []
     rl: [ppo=thesis_atari]
+    floor: [ppo=thesis_atari]
+    ceiling: [ppo=thesis_atari]

@@ -64,7 +64,12 @@ def test_smooth_rewards_is_an_episode_weighted_trailing_mean_with_gaps():
 def _fake_runs(root: Path) -> None:
     """Two encoders with probes; vep has a PPO run, random's PPO run never finished."""
     for name, r2 in (("vep", 0.25), ("random", 0.1)):
-        manifest = {"outputs": {"probe": {"GameA": {"r2": r2}, "GameB": {"r2": r2 / 2}}}}
+        probe = {
+            "GameA": {"r2": r2, "r2_low": r2 - 0.1, "r2_high": r2 + 0.1, "pretrained_on": True},
+            # held out: vep [0.115, 0.135] and random [0.04, 0.06] are apart
+            "GameB": {"r2": r2 / 2, "r2_low": r2 / 2 - 0.01, "r2_high": r2 / 2 + 0.01},
+        }
+        manifest = {"outputs": {"probe": probe}}
         (root / "pretrain" / name).mkdir(parents=True)
         (root / "pretrain" / name / "manifest.json").write_text(json.dumps(manifest))
     header = [*HEADER, "eval/episode_reward"]
@@ -107,7 +112,18 @@ def test_write_report_writes_table_figure_and_markdown(tmp_path):
         tmp_path, encoders=["vep", "random"], rl_game="Phoenix", out=out, commands=["navlab-x"]
     )
     text = report.read_text()
-    assert "| vep | 0.250 | 0.125 | 500 | 12 |" in text
+    assert "| encoder | R^2 GameA | R^2 GameB (held out) |" in text
+    assert "| vep | 0.250 [0.150, 0.350] | 0.125 [0.115, 0.135] |" in text
+    assert "| random | 0.100 [0.000, 0.200] | 0.050 [0.040, 0.060] |" in text
+    assert "| vep | 500 | 12 | 6.00 | 7.50 |" in text
+    # the noise statement: the number of seeds, and which differences are within noise
+    assert "Seeds: 1 per encoder." in text
+    assert "Value probe on GameA: within the noise of its held-out episodes: vep vs random." in (
+        text
+    )
+    assert "Value probe on GameB (held out): apart beyond it (disjoint intervals, one seed): " in (
+        text
+    )
     assert "- rl/random: no manifest.json" in text and "navlab-x" in text
     assert (out / "reward_vs_frames.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with open(out / "results.csv") as f:

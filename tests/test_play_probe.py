@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 import torch
 from torch import nn
 
@@ -75,3 +76,33 @@ def test_an_encoder_that_holds_the_return_scores_one_and_noise_does_not(tmp_path
         # 75..124 and its last reward (i % 7 == 6) is at 118, so 44 frames remain.
         assert good[name]["test_frames"] == 44
         assert (tmp_path / f"value_pca_{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_episode_bootstrap_resamples_whole_episodes():
+    from navlab.probes.play_probe import BOOTSTRAP_DRAWS, episode_bootstrap_r2
+
+    rng = np.random.default_rng(4)
+    episode = np.repeat(np.arange(6), [30, 12, 25, 40, 8, 20])
+    y = rng.normal(size=len(episode)) + episode
+    prediction = y + rng.normal(scale=0.8, size=len(y))
+    low, high = episode_bootstrap_r2(y, prediction, episode, seed=3)
+    # The same draws done by hand: concatenate the drawn episodes' frames, R^2 of each draw.
+    draws = np.random.default_rng([3, 0xB007])
+    r2 = []
+    for _ in range(BOOTSTRAP_DRAWS):
+        frames = np.concatenate([np.flatnonzero(episode == e) for e in draws.integers(0, 6, 6)])
+        t, p = y[frames], prediction[frames]
+        if np.ptp(t) > 0:
+            r2.append(1 - np.sum((t - p) ** 2) / np.sum((t - t.mean()) ** 2))
+    assert (low, high) == pytest.approx(tuple(np.percentile(r2, [2.5, 97.5])), rel=1e-12)
+    full = 1 - np.sum((y - prediction) ** 2) / np.sum((y - y.mean()) ** 2)
+    assert low < full < high < 1
+    assert episode_bootstrap_r2(y, y, episode) == (1.0, 1.0)
+    assert all(np.isnan(episode_bootstrap_r2(y[:30], y[:30], episode[:30])))
+
+
+def test_probe_results_carry_an_interval_over_held_out_episodes(tmp_path):
+    frames, (train, held_out) = _play(tmp_path)
+    result = probe_play(Noise(), frames, train, held_out, task_names=["A", "B"], gamma=GAMMA)
+    # one held-out episode per game: no interval
+    assert result["A"]["test_episodes"] == 1 and np.isnan(result["A"]["r2_low"])

@@ -164,6 +164,25 @@ def test_navlab_rl_trains_logs_and_checkpoints(artifacts, tmp_path):
     assert manifest["outputs"]["gradient_steps"] == 4 * 2 * 2
 
 
+def test_learn_false_plays_the_uniform_random_policy_and_never_updates(artifacts, tmp_path):
+    run = tmp_path / "floor"
+    args = ["ppo.total_frames=128", *(f"ppo.{k}={v}" for k, v in TINY.items())]
+    args += ["env.kwargs.max_num_frames_per_episode=200", "ppo.eval_every=0"]
+    out = navlab_rl(artifacts[1], run, "ppo.learn=false", *args)
+    assert out.returncode == 0, out.stderr[-2000:]
+    ckpt = torch.load(run / LAST_CHECKPOINT, weights_only=True)
+    # The policy layer is zero (equal logits: every Pong action has probability 1/6), and
+    # stays so: no gradient step was taken.
+    assert not ckpt["policy"]["module.0.module.weight"].any()
+    assert not ckpt["policy"]["module.0.module.bias"].any()
+    assert not ckpt["optimizer"]["state"]
+    rows = _metrics(run)
+    assert [r["train/loss_objective"] for r in rows] == ["", ""]
+    assert sum(int(r["train/episodes"]) for r in rows) >= 2  # games are played and counted
+    refused = navlab_rl(artifacts[1], tmp_path / "e", "ppo.learn=false", "ppo.eval_every=64")
+    assert refused.returncode == 2 and "set ppo.eval_every=0" in refused.stderr
+
+
 # 2 workers with 1 Pong env each; 3 iterations of 64 frames (32 steps per env).
 WORKERS = [
     "ppo.collector_workers=2",

@@ -166,41 +166,82 @@ def test_fractional_epoch_stops_after_that_share_of_the_batches(data_dir, tmp_pa
     assert len(metric_rows(run)) == outputs["max_steps"]
 
 
-def test_probe_scores_held_out_games_and_writes_pictures(data_dir, tmp_path):
-    # The synthetic games have no rewards: give a third game rewards so the probe has targets.
+def write_rewarded_game(root, episodes=6, length=100, seed=0):
+    """A play dataset of random frames with a reward every 9th frame, so a probe has targets."""
     import numpy as np
 
     from navlab.storage import ShardWriter
 
     columns = {"reward": np.float32, "terminal": bool, "truncated": bool, "episode": np.int64}
+    rng = np.random.default_rng(seed)
+    with ShardWriter(root, frame_shape=(84, 84), columns=columns, shard_size=300) as w:
+        for ep in range(episodes):
+            terminal = np.zeros(length, bool)
+            terminal[-1] = True
+            w.extend(
+                rng.integers(0, 256, (length, 84, 84), dtype=np.uint8),
+                reward=(np.arange(length) % 9 == 8).astype(np.float32),
+                terminal=terminal,
+                truncated=np.zeros(length, bool),
+                episode=np.full(length, ep),
+            )
+
+
+def test_probe_scores_held_out_games_and_writes_pictures(data_dir, tmp_path):
+    # The synthetic games have no rewards: give a third game rewards so the probe has targets.
     game = data_dir / "atari_play" / "Rewarded"
     if not game.exists():
-        rng = np.random.default_rng(0)
-        with ShardWriter(game, frame_shape=(84, 84), columns=columns, shard_size=300) as w:
-            for ep in range(6):
-                n = 100
-                terminal = np.zeros(n, bool)
-                terminal[-1] = True
-                w.extend(
-                    rng.integers(0, 256, (n, 84, 84), dtype=np.uint8),
-                    reward=(np.arange(n) % 9 == 8).astype(np.float32),
-                    terminal=terminal,
-                    truncated=np.zeros(n, bool),
-                    episode=np.full(n, ep),
-                )
+        write_rewarded_game(game)
     run = tmp_path / "run"
-    out = pretrain(
-        data_dir,
-        run,
-        "objective=random",
-        "probe.games=[Rewarded]",
-        "data.datamodule.val_fraction=0.34",
-    )
+    out = pretrain(data_dir, run, "objective=random", "probe.games=[Rewarded]")
     assert out.returncode == 0, out.stderr[-2000:]
-    probe = json.loads((run / "manifest.json").read_text())["outputs"]["probe"]
-    assert set(probe) == {"Rewarded"} and probe["Rewarded"]["test_frames"] > 0
-    assert "value probe Rewarded: held-out R^2" in out.stdout
+    manifest = json.loads((run / "manifest.json").read_text())
+    probe = manifest["outputs"]["probe"]
+    assert set(probe) == {"Rewarded"} and not probe["Rewarded"]["pretrained_on"]
+    # probe.test_fraction 0.5 of 6 episodes are scored: 3 of them, 99 rewarded frames each
+    assert probe["Rewarded"]["test_frames"] == 3 * 99 and probe["Rewarded"]["fit_frames"] == 297
+    assert manifest["inputs"] == {"probe:Rewarded": FrameDataset(game).content_hash}
+    assert "value probe Rewarded (held out of pretraining): held-out R^2" in out.stdout
     assert (run / "value_pca_Rewarded.png").is_file()
+
+
+def test_transfer_probe_never_scores_a_recording_the_encoder_was_pretrained_on(tmp_path):
+    import shutil
+
+    root = tmp_path / "data" / "atari_play"
+    write_rewarded_game(root / "Trained", seed=1)
+    write_rewarded_game(root / "Unseen", seed=2)
+    run = tmp_path / "run"
+    games = ("data.games=[Trained]", "probe.games=[Unseen,Trained]", "trainer.max_steps=2")
+    out = pretrain(tmp_path / "data", run, "objective=tcn", *games)
+    assert out.returncode == 0, out.stderr[-2000:]
+    manifest = json.loads((run / "manifest.json").read_text())
+    inputs, probe = manifest["inputs"], manifest["outputs"]["probe"]
+    # What pretraining read and what each probe scored, by content hash, in the manifest:
+    assert inputs["dataset:Trained"] == FrameDataset(root / "Trained").content_hash
+    assert inputs["probe:Unseen"] == FrameDataset(root / "Unseen").content_hash
+    assert inputs["probe:Unseen"] not in {v for k, v in inputs.items() if k.startswith("dataset")}
+    assert list(probe) == ["Unseen", "Trained"]
+    assert probe["Trained"]["pretrained_on"] and not probe["Unseen"]["pretrained_on"]
+    assert probe["Trained"]["dataset"] == inputs["dataset:Trained"]
+    # A training game is scored on its validation episodes (val_fraction 0.1 of 6: one episode)
+    assert probe["Trained"]["test_frames"] == 99
+    assert "value probe Unseen (held out of pretraining)" in out.stdout
+    assert "value probe Trained (pretrained on)" in out.stdout
+
+    # The same recording under another game's name is not a held-out game.
+    shutil.copytree(root / "Trained", root / "Copy")
+    out = pretrain(
+        tmp_path / "data",
+        tmp_path / "leak",
+        "objective=tcn",
+        "data.games=[Trained]",
+        "probe.games=[Copy]",
+        "trainer.max_steps=2",
+    )
+    assert out.returncode == 2
+    assert "probe.games: Copy's play data" in out.stderr and "of Trained" in out.stderr
+    assert not (tmp_path / "leak" / "manifest.json").exists()
 
 
 @pytest.mark.slow

@@ -35,7 +35,10 @@ def test_plan_runs_data_then_each_encoder_then_ppo_then_the_report(cfg, tmp_path
     assert rl_vep.run_dir == tmp_path / "qs" / "rl" / "vep"
     # The preset's extra overrides are appended to their stage.
     assert "experiment=atari_quickstart" in stages[1].command
-    assert "data.games=[DemonAttack,SpaceInvaders]" in stages[0].command
+    # The held-out game is recorded and probed, never pretrained on.
+    assert "data.games=[DemonAttack,SpaceInvaders,Phoenix]" in stages[0].command
+    assert "data.games=[DemonAttack,SpaceInvaders]" in stages[1].command
+    assert "probe.games=[DemonAttack,SpaceInvaders,Phoenix]" in stages[1].command
 
 
 def test_prepare_keeps_finished_runs_resumes_unfinished_ones_and_refuses_others(cfg):

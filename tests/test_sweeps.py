@@ -60,7 +60,7 @@ def test_dry_run_prints_each_stage_and_bad_sweeps_are_one_line(tmp_path, capsys)
     main(["fig3_3", "--dry-run", "--stages", "pretrain,rl", "--", "hydra/launcher=joblib"])
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 2 and all(line.endswith("hydra/launcher=joblib") for line in lines)
-    assert " -m objective=vep,tcn,som,vip,random seed=0,1 " in lines[0]
+    assert " -m objective=vep,tcn,som,vip,random seed=0,1,2,3,4 " in lines[0]
     with pytest.raises(SystemExit) as exit_:
         main(["no_such_sweep"])
     assert exit_.value.code == 2
@@ -130,3 +130,11 @@ def test_a_tiny_sweep_runs_its_stages_and_a_rerun_keeps_the_finished_runs(tmp_pa
     main([str(spec), "--stages", "rl"])
     assert "finished already" in capfd.readouterr().out
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+
+
+def test_a_stage_dir_puts_its_runs_beside_another_stages():
+    commands = {c.name: c for c in stage_commands(load_sweep("fig3_3"))}
+    rl = commands["rl"].out
+    assert rl.name == "rl" and commands["floor"].out == commands["ceiling"].out == rl
+    assert f"hydra.sweep.dir={rl}" in commands["floor"].argv
+    assert "hydra.sweep.subdir=random_policy-${tags.task}-s${seed}" in commands["floor"].argv

@@ -12,6 +12,7 @@ critic_coeff: 0.5
 vf_clip: null
 max_grad_norm: 0.5
 normalize_advantage: true
+learn: true   # false: no update, the policy layer at zero: the uniform random policy (a floor)
 # Iterations between checkpoints: 25 x 128 = 3200 agent steps per env (8 envs) between the
 # game restarts below, longer than nearly every game: measured with random actions, Phoenix
 # games last a median 945 steps (90th percentile 2470; 1 in 69 over 3200), Pong ones at most

@@ -13,6 +13,7 @@ critic_coeff: 1.0         # RLlib's default vf_loss_coeff
 vf_clip: 10.0
 max_grad_norm: 0.5
 normalize_advantage: true
+learn: true   # false: no update, the policy layer at zero: the uniform random policy (a floor)
 # 11 x 2500 = 27,500 agent steps per env (8 envs) between checkpoints, more than the 27,000
 # steps of the 108,000-frame cap: every game can finish; only the one each env has in flight
 # at a checkpoint is cut (restart_games_at_checkpoint: see conf/ppo/cpu.yaml).

@@ -67,15 +67,19 @@ def collect(root: str | Path, encoders: Sequence[str], final_fraction: float = 0
         ``rows``: a dict per encoder with a finished PPO run (``encoder``, ``probe`` game ->
         R^2 or None, ``frames``, ``wall_s``, ``final_reward``, ``last_eval``); ``curves``:
         encoder -> (frames, smoothed reward, eval frames, eval rewards); ``missing``: what is
-        absent, one line each; ``games``: the probed games.
+        absent, one line each; ``games``: the probed games; ``probes``: encoder -> game -> its
+        probe result (``r2``, ``r2_low``, ``r2_high``, ``pretrained_on``, ...) for every
+        encoder whose pretraining finished.
     """
     root = Path(root)
-    rows, curves, missing, games = [], {}, [], []
+    rows, curves, missing, games, probes = [], {}, [], [], {}
     for name in encoders:
         pre = _manifest(root / "pretrain" / name)
         probe = {} if pre is None else pre.get("outputs", {}).get("probe", {}) or {}
         if pre is None:
             missing.append(f"pretrain/{name}: no manifest.json (the run did not finish)")
+        else:
+            probes[name] = probe
         games += [g for g in probe if g not in games]
         rl_dir = root / "rl" / name
         rl = _manifest(rl_dir)
@@ -106,7 +110,7 @@ def collect(root: str | Path, encoders: Sequence[str], final_fraction: float = 0
             metrics["frames"][has_eval],
             evals[has_eval],
         )
-    return {"rows": rows, "curves": curves, "missing": missing, "games": games}
+    return {"rows": rows, "curves": curves, "missing": missing, "games": games, "probes": probes}
 
 
 def _fmt(value: float | None, digits: int) -> str:
@@ -127,6 +131,77 @@ def _plot(curves: dict, path: Path, game: str) -> Path:
     if curves:
         ax.legend()
     return save_figure(fig, path)
+
+
+def _game_label(probes: dict, game: str) -> str:
+    seen = any(p.get(game, {}).get("pretrained_on") for p in probes.values())
+    return game if seen else f"{game} (held out)"
+
+
+def _r2_text(result: dict | None) -> str:
+    if not result:
+        return "-"
+    low, high = result.get("r2_low", math.nan), result.get("r2_high", math.nan)
+    interval = "" if math.isnan(low) else f" [{low:.3f}, {high:.3f}]"
+    return f"{result['r2']:.3f}{interval}"
+
+
+def _probe_table(probes: dict, games: Sequence[str]) -> str:
+    header = ["encoder", *(f"R^2 {_game_label(probes, g)}" for g in games)]
+    lines = ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+    for name, probe in probes.items():
+        lines.append("| " + " | ".join([name, *(_r2_text(probe.get(g)) for g in games)]) + " |")
+    return "\n".join(lines)
+
+
+def noise_statement(
+    probes: dict, games: Sequence[str], rows: Sequence[dict], rl_game: str
+) -> list[str]:
+    """Says in words which differences between encoders this one-seed run can tell apart.
+
+    Probe: two encoders are apart on a game when their bootstrap intervals over the held-out
+    episodes are disjoint (episode noise only: one pretraining seed says nothing of the seed-to-
+    seed spread); otherwise the difference is within noise. PPO: one run per encoder measures no
+    spread, so no difference of its rewards is a ranking.
+
+    Returns:
+        Markdown lines.
+    """
+    lines = [
+        "Seeds: 1 per encoder. With one seed the spread between pretraining seeds and between "
+        "PPO seeds is not measured, so nothing here ranks the encoders; `navlab-sweep fig3_3` "
+        "runs 5 seeds and gives each thesis claim a verdict from paired differences "
+        "(claims/claims.md).",
+        "",
+    ]
+    names = list(probes)
+    for game in games:
+        apart, within = [], []
+        for i, a in enumerate(names):
+            for b in names[i + 1 :]:
+                ra, rb = probes[a].get(game), probes[b].get(game)
+                if not ra or not rb or math.isnan(ra.get("r2_low", math.nan)):
+                    continue
+                pair = f"{a} vs {b}"
+                disjoint = ra["r2_low"] > rb["r2_high"] or rb["r2_low"] > ra["r2_high"]
+                (apart if disjoint else within).append(pair)
+        if not apart and not within:
+            continue
+        text = f"- Value probe on {_game_label(probes, game)}: "
+        if within:
+            text += f"within the noise of its held-out episodes: {', '.join(within)}"
+        if apart:
+            text += "; " if within else ""
+            text += f"apart beyond it (disjoint intervals, one seed): {', '.join(apart)}"
+        lines.append(text + ".")
+    if len(rows) > 1:
+        lines.append(
+            f"- PPO on {rl_game}: one run per encoder, so every difference of final train or "
+            "eval reward between "
+            + ", ".join(r["encoder"] for r in rows)
+            + " is within noise as far as this run can tell: it is one draw of each."
+        )
+    return lines
 
 
 def write_report(
@@ -173,24 +248,33 @@ def write_report(
         )
     atomic_write_bytes(out / TABLE, table.getvalue().encode())
 
+    probes = found["probes"]
     lines = [
         "# navlab quickstart report",
         "",
-        f"Frozen-encoder PPO on **{rl_game}** (a game no encoder saw in pretraining) on top of "
-        "each pretrained encoder, and each encoder's value probe (linear regression from the "
-        "embedding to the discounted return, R^2 on held-out episodes of the pretraining games). "
-        "Every number below was measured by this run; small runs are noisy, so read them as a "
-        "smoke test of the pipeline, not as the thesis's result.",
+        f"Each pretrained encoder's value probe (a ridge regression from the frozen embedding to "
+        "the discounted return, R^2 on held-out episodes), and frozen-encoder PPO on "
+        f"**{rl_game}**, a game no encoder saw in pretraining, on top of each. Every number "
+        "below was measured by this run, with one seed per encoder: read it as a smoke test of "
+        'the pipeline, not as the thesis\'s result (see "What is within noise").',
         "",
-        "| encoder | "
-        + " | ".join(f"probe R^2 {g}" for g in games)
-        + " | PPO frames | wall s | final train reward | last eval reward |",
-        "|---" * (len(games) + 5) + "|",
+        "## Value probe (no RL)",
+        "",
+        _probe_table(probes, games),
+        "",
+        "R^2 [95% bootstrap interval over the game's held-out episodes, one pretraining seed]. "
+        "A pretraining game is scored on its validation episodes, never trained on; a held-out "
+        "game's play data was recorded but never pretrained on (half its episodes fit the "
+        "probe, half score it).",
+        "",
+        f"## Frozen-encoder PPO on {rl_game}",
+        "",
+        "| encoder | PPO frames | wall s | final train reward | last eval reward |",
+        "|---|---|---|---|---|",
     ]
     for r in rows:
-        cells = [r["encoder"], *(_fmt(r["probe"].get(g), 3) for g in games)]
-        cells += [str(r["frames"]), _fmt(r["wall_s"], 0), _fmt(r["final_reward"], 2)]
-        cells += [_fmt(r["last_eval"], 2)]
+        cells = [r["encoder"], str(r["frames"]), _fmt(r["wall_s"], 0)]
+        cells += [_fmt(r["final_reward"], 2), _fmt(r["last_eval"], 2)]
         lines.append("| " + " | ".join(cells) + " |")
     lines += [
         "",
@@ -198,6 +282,10 @@ def write_report(
         "20% of the frames. Last eval reward: the last deterministic evaluation, if any ran.",
         "",
         f"![reward vs frames]({FIGURE})",
+        "",
+        "## What is within noise",
+        "",
+        *noise_statement(probes, games, rows, rl_game),
         "",
         f"Table as CSV: [{TABLE}]({TABLE}).",
     ]

@@ -27,6 +27,54 @@ def _valued_frames(index: PlayIndex, returns: np.ndarray, task: int) -> np.ndarr
 
 
 RIDGES = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0, 1000.0)
+BOOTSTRAP_DRAWS = 1000
+
+
+def episode_bootstrap_r2(
+    y: np.ndarray,
+    prediction: np.ndarray,
+    episode: np.ndarray,
+    *,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float]:
+    """A percentile bootstrap interval of R^2 = 1 - SSE/SST over whole held-out episodes.
+
+    Episodes are resampled with replacement (frames of one episode are far from independent),
+    :data:`BOOTSTRAP_DRAWS` times; a draw whose targets are all equal is left out.
+
+    Args:
+        y: (N,) held-out targets.
+        prediction: (N,) the probe's predictions.
+        episode: (N,) each frame's episode id.
+        confidence: the interval's coverage.
+        seed: fixes the draws.
+
+    Returns:
+        (low, high); NaN for fewer than 2 episodes.
+    """
+    ids, inverse = np.unique(episode, return_inverse=True)
+    if len(ids) < 2:
+        return float("nan"), float("nan")
+    # per episode: frame count, sum of y, sum of y^2, sum of squared errors
+    n = np.bincount(inverse, minlength=len(ids)).astype(np.float64)
+    sy = np.bincount(inverse, weights=y, minlength=len(ids))
+    syy = np.bincount(inverse, weights=y * y, minlength=len(ids))
+    sse = np.bincount(inverse, weights=(y - prediction) ** 2, minlength=len(ids))
+    rng = np.random.default_rng([seed, 0xB007])
+    counts = np.stack(
+        [
+            np.bincount(rng.integers(0, len(ids), len(ids)), minlength=len(ids))
+            for _ in range(BOOTSTRAP_DRAWS)
+        ]
+    ).astype(np.float64)  # (draws, episodes)
+    total = counts @ n
+    sst = counts @ syy - (counts @ sy) ** 2 / total
+    ok = sst > 1e-12 * np.maximum(counts @ syy, 1.0)
+    r2 = 1.0 - (counts @ sse)[ok] / sst[ok]
+    tail = 50.0 * (1.0 - confidence)
+    low, high = np.percentile(r2, [tail, 100.0 - tail])
+    return float(low), float(high)
 
 
 def _choose_ridge(
@@ -84,8 +132,10 @@ def probe_play(
         **returns: options of ``index_returns`` (gamma, truncate, ...).
 
     Returns:
-        Per task name: ``r2``, ``mse`` and the frame counts; tasks that lack rewarded frames on a
-        side are left out.
+        Per task name: ``r2``, its 95% bootstrap interval over the held-out episodes
+        (``r2_low``, ``r2_high``: :func:`episode_bootstrap_r2`), ``mse``, the chosen ``ridge``
+        and the frame and episode counts; tasks that lack rewarded frames on a side are left
+        out.
     """
     rng = np.random.default_rng([seed, 0x9_0BE])
     results: dict[str, dict[str, float]] = {}
@@ -105,8 +155,14 @@ def probe_play(
         episode = np.searchsorted(np.sort(train.starts), fit_idx, side="right")
         ridge = _choose_ridge(fit_x, fit_y, episode, ridges)
         probe = value_probe(fit_x, fit_y, test_x, test_y, ridge=ridge)
+        test_episode = np.searchsorted(np.sort(held_out.starts), test_idx, side="right")
+        prediction = test_x.astype(np.float64) @ probe["weights"] + probe["bias"]
+        low, high = episode_bootstrap_r2(test_y, prediction, test_episode, seed=seed)
         results[name] = {
             "r2": float(probe["r2"]),
+            "r2_low": low,
+            "r2_high": high,
+            "test_episodes": len(np.unique(test_episode)),
             "mse": float(probe["mse"]),
             "ridge": ridge,
             "fit_frames": len(fit_idx),

@@ -261,6 +261,7 @@ def make_heads(
     trunk: StackedEncoder | None = None,
     pixels_key: str = "pixels",
     hidden: int = 0,
+    uniform: bool = False,
 ) -> tuple[ProbabilisticActor, ValueOperator]:
     """One linear policy layer and one linear value layer over ``in_key``.
 
@@ -292,6 +293,8 @@ def make_heads(
             on its own needs ``value_network(value, trunk)``.
         pixels_key: the trunk's pixel observation.
         hidden: units of each head's hidden layer; 0 for none.
+        uniform: start the policy layer at zero: equal logits, the uniform random policy
+            (continuous: the Gaussian of mean 0, squashed, at the initial std).
 
     Returns:
         (actor writing ``action`` and its ``action_log_prob``, value writing ``state_value``).
@@ -313,20 +316,23 @@ def make_heads(
     if hidden < 0:
         raise ValueError(f"make_heads: hidden must be >= 0, got {hidden}")
 
-    def head(outputs: int) -> nn.Module:
-        if not hidden:
-            return nn.Linear(features, outputs)
-        return nn.Sequential(nn.Linear(features, hidden), nn.ReLU(), nn.Linear(hidden, outputs))
+    def head(outputs: int, zero: bool = False) -> nn.Module:
+        layers = [nn.Linear(features, hidden), nn.ReLU()] if hidden else []
+        layers.append(nn.Linear(hidden or features, outputs))
+        if zero:
+            nn.init.zeros_(layers[-1].weight)
+            nn.init.zeros_(layers[-1].bias)
+        return layers[0] if len(layers) == 1 else nn.Sequential(*layers)
 
     if bounds is None:
         params = TensorDictModule(
-            head(env.action_spec.space.n), in_keys=[in_key], out_keys=["logits"]
+            head(env.action_spec.space.n, uniform), in_keys=[in_key], out_keys=["logits"]
         )
         distribution: dict[str, Any] = {"distribution_class": torch.distributions.Categorical}
     else:
         low, high = bounds
         params = TensorDictModule(
-            TanhGaussianHead(head(low.numel()), low.numel()),
+            TanhGaussianHead(head(low.numel(), uniform), low.numel()),
             in_keys=[in_key],
             out_keys=["loc", "scale"],
         )

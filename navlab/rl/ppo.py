@@ -99,6 +99,9 @@ class PPOConfig:
         vf_clip: clip on the value change per update (RLlib's ``vf_clip_param``); None: off.
         max_grad_norm: gradient norm clip.
         normalize_advantage: standardise advantages per minibatch.
+        learn: False: the floor of an RL table: the policy layer starts at zero (the uniform
+            random policy) and no update is made, so the run plays uniformly random actions
+            through the same env, collector and metrics (its loss columns stay empty).
         checkpoint_every: iterations between checkpoints (one is always written at the end).
         restart_games_at_checkpoint: after each checkpoint, start new games from
             ``derive_seed(seed, TRAIN_STREAM, iteration)`` as a resume must, so that a resumed
@@ -135,6 +138,7 @@ class PPOConfig:
     vf_clip: float | None = None
     max_grad_norm: float = 0.5
     normalize_advantage: bool = True
+    learn: bool = True
     checkpoint_every: int = 10
     restart_games_at_checkpoint: bool = True
     collector: str = "single"
@@ -635,8 +639,15 @@ def train_ppo(
     sizes = derive_sizes(cfg, env.batch_size[0])
     if cfg.eval_every and eval_env is None:
         raise ValueError("ppo.eval_every: evaluation needs an eval_env")
+    if cfg.eval_every and not cfg.learn:
+        raise ValueError(
+            "ppo.eval_every: the uniform random policy (ppo.learn=false) has no deterministic "
+            "action to evaluate; set ppo.eval_every=0"
+        )
     log.info("derived sizes: %s", asdict(sizes))
-    actor, value = make_heads(env, in_key, trunk=trunk, hidden=head_hidden)
+    actor, value = make_heads(
+        env, in_key, trunk=trunk, hidden=head_hidden, uniform=not cfg.learn
+    )
     state_value = value_network(value, trunk, in_key)
     # Values come from state_value in chunks (_add_state_values), not from GAE's own calls.
     advantage = GAE(gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=None)
@@ -680,7 +691,8 @@ def train_ppo(
     )
     # The loss needs no next observations; an end-to-end actor recomputes the embedding.
     unused = ["next", *([in_key] if trunk is not None else [])]
-    updates = sizes.epochs * sizes.minibatches_per_epoch  # gradient steps per iteration
+    # gradient steps per iteration (none for the uniform random policy)
+    updates = sizes.epochs * sizes.minibatches_per_epoch if cfg.learn else 0
     frames, iteration = done["frames"], done["iteration"]
     last_eval: float | str = ""
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -706,11 +718,12 @@ def train_ppo(
             iteration += 1
             frames += batch.numel()
             returns = _finished_episodes(batch)
-            _add_state_values(state_value, batch, sizes.minibatch_size)
-            with torch.no_grad():
-                advantage(batch)
-            buffer.empty()
-            buffer.extend(batch.exclude(*unused).reshape(-1))
+            if updates:
+                _add_state_values(state_value, batch, sizes.minibatch_size)
+                with torch.no_grad():
+                    advantage(batch)
+                buffer.empty()
+                buffer.extend(batch.exclude(*unused).reshape(-1))
             totals = dict.fromkeys(LOSS_KEYS, 0.0)
             for _ in range(updates):
                 losses = loss_module(buffer.sample())
@@ -728,7 +741,7 @@ def train_ppo(
                 "frames": frames,
                 "train/episode_reward": returns.mean().item() if returns.numel() else "",
                 "train/episodes": returns.numel(),
-                **{f"train/{k}": totals[k] / updates for k in LOSS_KEYS},
+                **{f"train/{k}": totals[k] / updates if updates else "" for k in LOSS_KEYS},
             }
             if _evaluates(iteration, cfg, sizes.iterations):
                 began = time.perf_counter()
