@@ -10,7 +10,7 @@ out: outputs/sweeps/${figure}
 scale: cpu
 seeds: [0, 1, 2, 3, 4]
 methods: [vep, tcn, som, vip, random]
-rl_methods: [vep, tcn, som, vip, random, random_policy, e2e]   # with the floor and the ceiling
+rl_methods: [vep, tcn, som, vip, random, random_policy, vep_indomain]   # + floor, ceiling
 train_games: [DemonAttack, SpaceInvaders]
 heldout_games: [Phoenix, AirRaid, Carnival, BeamRider]
 games: [DemonAttack, SpaceInvaders, Phoenix, AirRaid, Carnival, BeamRider]
@@ -68,15 +68,26 @@ stages:
       - tags.figure=${figure}
       - tags.task=\${env.game}
       - resume=auto
-  ceiling:   # the end-to-end baseline: the same network, trained on the game's own frames
+  indomain:   # the ceiling's encoders: VEP pretrained on each held-out game's own play data
+    command: navlab-pretrain
+    params: {tags.task: "${heldout_games}", seed: "${seeds}"}
+    subdir: vep_indomain-\${tags.task}-s\${seed}
+    overrides:
+      - objective=vep
+      - paths.data_dir=${out}/data
+      - data.games=[\${tags.task}]
+      - tags.figure=${figure}
+      - tags.method=vep_indomain
+      - resume=auto
+  ceiling:   # PPO on the in-domain encoders (end to end is ~30 min a run on 2 CPU cores)
     command: navlab-rl
-    params: {env.game: "${games}", seed: "${seeds}"}
+    params: {env.game: "${heldout_games}", seed: "${seeds}"}
     dir: rl
-    subdir: e2e-\${tags.task}-s\${seed}
+    subdir: vep_indomain-\${tags.task}-s\${seed}
     overrides:
       - env=atari
-      - encoder=e2e
-      - tags.method=e2e
+      - encoder.artifact=${out}/indomain/vep_indomain-\${env.game}-s\${seed}/encoder.pt
+      - tags.method=vep_indomain
       - tags.figure=${figure}
       - tags.task=\${env.game}
       - resume=auto
@@ -98,6 +109,16 @@ stages:
       - out=${out}/claims
       - figure.title="Fig. 3.3 claims"
       - figure.claims:
+          - claim: "check, not a thesis claim: this scale separates the floor (uniform random policy) from the ceiling (VEP pretrained in domain) by > 3x their 95% half-widths on >= 3 of the 4 unseen games"
+            source: rl
+            metric: auc
+            panel_by: [tags.task]
+            method: vep_indomain
+            baselines: [random_policy]
+            panels: ${heldout_games}
+            kind: apart
+            factor: 3
+            min_panels: 3
           - claim: "VEP learns representations that relate to general objectives and generalize to the out-of-distribution (value probe R^2 on unseen games)"
             source: pretrain
             metric: outputs.probe.{panel}.r2
@@ -136,10 +157,12 @@ scales:
     pretrain: [experiment=atari_quickstart]
     rl: [ppo=cpu, ppo.total_frames=102400]
     floor: [ppo=cpu, ppo.total_frames=102400]
+    indomain: [experiment=atari_quickstart]
     ceiling: [ppo=cpu, ppo.total_frames=102400]
   thesis:   # play data of 100k frames per game, upstream RLlib PPO sizes (25M frames)
     data: [data.frames_per_game=100000]
     pretrain: []
     rl: [ppo=thesis_atari]
     floor: [ppo=thesis_atari]
+    indomain: []
     ceiling: [ppo=thesis_atari]

@@ -128,6 +128,20 @@ def test_claims_table_gives_each_row_and_claim_its_verdict(tmp_path):
             "kind": "ratio",
             "ratio": 2.0,
         },
+        *(
+            {
+                "claim": f"apart by {f}x",
+                "source": "rl",
+                "metric": "auc",
+                "method": "vep",
+                "baselines": ["tcn"],
+                "panel_by": ["tags.task"],
+                "panels": ["Phoenix"],
+                "kind": "apart",
+                "factor": f,
+            }
+            for f in (3, 6)
+        ),
     ]
     report = write_claims_report(tmp_path, out=tmp_path / "claims", claims=claims)
     with open(tmp_path / "claims" / "claims.csv") as f:
@@ -138,6 +152,8 @@ def test_claims_table_gives_each_row_and_claim_its_verdict(tmp_path):
         ("VEP beats TC", "tcn", INCONCLUSIVE, INCONCLUSIVE),
         ("VEP beats TC", "tcn", REPRODUCED, REPRODUCED),
         ("up to 2x the", "tcn", CONTRADICTED, CONTRADICTED),
+        ("apart by 3x", "tcn", REPRODUCED, REPRODUCED),
+        ("apart by 6x", "tcn", CONTRADICTED, CONTRADICTED),
     ]
     probe_tcn = rows[0]
     half = T_975_4 * math.sqrt(0.025) / math.sqrt(5)
@@ -156,6 +172,11 @@ def test_claims_table_gives_each_row_and_claim_its_verdict(tmp_path):
     ratio = rows[4]
     assert float(ratio["estimate"]) == pytest.approx((34 + 20) / (12 + 20))
     assert 1.0 < float(ratio["low"]) < float(ratio["high"]) < 2.0
+    # apart: gap 22 against the half-widths t s / sqrt(5), s = sqrt(10) (vep), sqrt(2.5) (tcn):
+    # 3 x 3.93 = 11.8 < 22 < 6 x 3.93 = 23.6
+    assert float(rows[5]["estimate"]) == pytest.approx(22.0)
+    assert float(rows[5]["low"]) == pytest.approx(T_975_4 * math.sqrt(10) / math.sqrt(5))
+    assert float(rows[5]["high"]) == pytest.approx(T_975_4 * math.sqrt(2.5) / math.sqrt(5))
     text = report.read_text()
     assert "| VEP's probe beats TCN and random | outputs.probe.{panel}.r2 |" in text
     assert "**contradicted** (reproduced)" in text and "Student-t" in text

@@ -25,6 +25,12 @@ The rules (also written into the report):
   reaches ``ratio``, *contradicted* when its upper end is below ``ratio``, else inconclusive.
   The claim ("up to") is reproduced when some row is, contradicted when every row is, else
   inconclusive.
+- ``kind: apart`` (a check that the scale can decide, e.g. the ceiling against the floor,
+  ``factor: 3``): per panel the gap between the means, method - baseline, against each one's
+  Student-t half-width over seeds. A row is *reproduced* (apart) when the gap exceeds ``factor``
+  times the larger half-width, *contradicted* when it does not, inconclusive with fewer than 2
+  seeds a side. The check is reproduced when at least ``min_panels`` rows are (default: all),
+  contradicted when that many can no longer be.
 """
 
 from __future__ import annotations
@@ -52,10 +58,10 @@ from navlab.figures.tables import aggregate_tables
 from navlab.storage.atomic import atomic_write_bytes
 
 REPRODUCED, CONTRADICTED, INCONCLUSIVE = "reproduced", "contradicted", "inconclusive"
-KINDS = ("beats", "ratio")
+KINDS = ("beats", "ratio", "apart")
 BOOTSTRAP_DRAWS = 10_000
 CLAIM_KEYS = {"claim", "source", "metric", "file", "panel_by", "method", "baselines", "panels"}
-CLAIM_KEYS |= {"kind", "ratio", "y", "weights"}
+CLAIM_KEYS |= {"kind", "ratio", "factor", "min_panels", "y", "weights"}
 
 Values = dict[tuple[str, str], dict[str, float]]  # (panel, method) -> seed -> value
 
@@ -71,8 +77,8 @@ class Row:
         method_mean: the method's mean over its seeds.
         baseline_mean: the baseline's mean over its seeds.
         estimate: the paired mean difference (``beats``) or the ratio of means (``ratio``).
-        low: the interval's lower end (NaN: none).
-        high: the interval's upper end (NaN: none).
+        low: the interval's lower end (NaN: none); ``apart``: the method's half-width.
+        high: the interval's upper end (NaN: none); ``apart``: the baseline's half-width.
         verdict: reproduced, contradicted or inconclusive.
     """
 
@@ -139,11 +145,22 @@ def ratio_verdict(low: float, high: float, ratio: float) -> str:
     return REPRODUCED if low > 1.0 else INCONCLUSIVE
 
 
-def claim_verdict(kind: str, rows: Sequence[Row]) -> str:
+def apart_verdict(gap: float, half_widths: Sequence[float], factor: float) -> str:
+    if math.isnan(gap) or any(math.isnan(h) for h in half_widths):
+        return INCONCLUSIVE
+    return REPRODUCED if gap > factor * max(half_widths) else CONTRADICTED
+
+
+def claim_verdict(kind: str, rows: Sequence[Row], min_panels: int | None = None) -> str:
     """A claim's verdict from its rows (see the module docstring)."""
     verdicts = [r.verdict for r in rows]
     if not verdicts:
         return INCONCLUSIVE
+    if kind == "apart":
+        need = len(verdicts) if min_panels is None else min_panels
+        if verdicts.count(REPRODUCED) >= need:
+            return REPRODUCED
+        return CONTRADICTED if len(verdicts) - verdicts.count(CONTRADICTED) < need else INCONCLUSIVE
     if kind == "ratio":
         if REPRODUCED in verdicts:
             return REPRODUCED
@@ -238,6 +255,15 @@ def evaluate_claim(claim: Mapping[str, Any], values: Values, confidence: float =
             continue
         for baseline in claim["baselines"]:
             theirs = values.get((panel, baseline), {})
+            if kind == "apart":
+                (m_mean, m_half), (b_mean, b_half) = (
+                    confidence_interval(list(v.values()), confidence) for v in (mine, theirs)
+                )
+                est = m_mean - b_mean
+                low, high, n = m_half, b_half, min(len(mine), len(theirs))
+                verdict = apart_verdict(est, (m_half, b_half), float(claim.get("factor", 3.0)))
+                rows.append(Row(panel, baseline, n, m_mean, b_mean, est, low, high, verdict))
+                continue
             est, low, high, n = paired_difference(mine, theirs, confidence)
             verdict = beats_verdict(low, high)
             rows.append(
@@ -319,9 +345,12 @@ def claims_markdown(
             )
         for i, r in enumerate(rows):
             head = claim["claim"] if i == 0 else ""
-            interval = (
-                "-" if math.isnan(r.low) else f"[{_fmt(r.low, digits)}, {_fmt(r.high, digits)}]"
-            )
+            if claim.get("kind") == "apart":
+                interval = f"half-widths {_fmt(r.low, digits)}, {_fmt(r.high, digits)}"
+            elif math.isnan(r.low):
+                interval = "-"
+            else:
+                interval = f"[{_fmt(r.low, digits)}, {_fmt(r.high, digits)}]"
             shown = f"**{verdict}** ({r.verdict})" if i == 0 else r.verdict
             lines.append(
                 f"| {head} | {claim['metric']} | {_measured(claim, r, digits)} | {r.n} | "
@@ -368,7 +397,8 @@ def write_claims_report(
     results = []
     for claim in claims:
         rows = evaluate_claim(claim, claim_values(root, claim, group_by), confidence)
-        results.append((claim, rows, claim_verdict(claim.get("kind", "beats"), rows)))
+        verdict = claim_verdict(claim.get("kind", "beats"), rows, claim.get("min_panels"))
+        results.append((claim, rows, verdict))
     conf = round(100 * confidence)
     text = [
         f"# {title or 'Claims'}",
@@ -382,7 +412,10 @@ def write_claims_report(
         "over the best baseline's (by mean), with a percentile bootstrap interval over seeds "
         f"({BOOTSTRAP_DRAWS} draws); reproduced when it is above 1 and reaches the claimed ratio, "
         'contradicted when its upper end is below it; a `ratio` ("up to") claim is reproduced '
-        "when some row is, contradicted when every row is. `auc`: the mean train episode reward "
+        "when some row is, contradicted when every row is. An `apart` row (a check that the "
+        "scale can decide) compares the gap of the means with the larger Student-t half-width: "
+        "apart when the gap exceeds the factor times it; the check holds when `min_panels` rows "
+        "(default: all) are apart. `auc`: the mean train episode reward "
         "over the whole run; `final`: the last point of the smoothed curve.",
         "",
         f"Every row as CSV: [{name}.csv]({name}.csv).",
