@@ -200,7 +200,7 @@ def _probe(
     from hydra.utils import instantiate
 
     from navlab.encoders import load_encoder
-    from navlab.probes import probe_play
+    from navlab.probes.play_probe import probe_games
 
     p = cfg.probe
     training = list(cfg.data.games)
@@ -219,41 +219,18 @@ def _probe(
         sources.append(
             instantiate(cfg.data.datamodule, games=heldout, val_fraction=p.test_fraction)
         )
-    encoder = load_encoder(artifact)
-    results, hashes = {}, {}
-    for source in sources:
-        frames = source.prepare()
-        for game, dataset in zip(source.games, frames.datasets, strict=True):
-            same = [g for g, h in pretrained.items() if h == dataset.content_hash]
-            if game in heldout and same:
-                raise ValueError(
-                    f"probe.games: {game}'s play data ({dataset.root}) is the recording of "
-                    f"{same[0]} that the encoder was pretrained on; record the held-out game "
-                    f"on its own (navlab-data data.games=[{game}])"
-                )
-            hashes[f"probe:{game}"] = dataset.content_hash
-        train, held_out = source.split()
-        found = probe_play(
-            encoder,
-            frames,
-            train,
-            held_out,
-            task_names=list(source.games),
-            frame_stack=source.frame_stack,
-            max_frames=p.max_frames,
-            seed=cfg.seed,
-            plot_dir=run_dir,
-            gamma=p.gamma,
-            truncate=p.truncate,
-            truncate_gap=p.truncate_gap,
-        )
-        for game, r in found.items():
-            r["dataset"] = hashes[f"probe:{game}"]
-            r["pretrained_on"] = game in pretrained
-            results[game] = r
-    results = {g: results[g] for g in games if g in results}
-    hashes = {f"probe:{g}": hashes[f"probe:{g}"] for g in games}
-    hashes.update({f"dataset:{g}": h for g, h in pretrained.items()})
+    results, hashes = probe_games(
+        load_encoder(artifact),
+        sources,
+        games=games,
+        pretrained=pretrained,
+        max_frames=p.max_frames,
+        seed=cfg.seed,
+        plot_dir=run_dir,
+        gamma=p.gamma,
+        truncate=p.truncate,
+        truncate_gap=p.truncate_gap,
+    )
     for game in games:
         r = results.get(game)
         if r is None:

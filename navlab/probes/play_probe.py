@@ -176,3 +176,78 @@ def probe_play(
                 title=f"{name}: held-out embeddings by return (probe R^2 {probe['r2']:.3f})",
             )
     return results
+
+
+class PlayData(Protocol):
+    """A play datamodule as the probe reads it (``datamodules.atari_play.AtariPlayDataModule``)."""
+
+    games: list[str]
+    frame_stack: int
+
+    def prepare(self) -> Any: ...
+
+    def split(self) -> tuple[PlayIndex, PlayIndex]: ...
+
+
+def probe_games(
+    encoder: nn.Module,
+    sources: Sequence[PlayData],
+    *,
+    games: Sequence[str],
+    pretrained: dict[str, str],
+    **options: Any,
+) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
+    """:func:`probe_play` over each source's split, for ``games``, with their provenance.
+
+    Each result names its game's dataset hash (``dataset``) and whether the encoder was
+    pretrained on that game (``pretrained_on``). A game not pretrained on whose recording has
+    the content hash of one the encoder was pretrained on is refused: a held-out game must be
+    recorded apart.
+
+    Args:
+        encoder: the frozen encoder.
+        sources: datamodules whose ``split()`` gives the fit and scored episodes.
+        games: the games to report, in order (a source's other games are probed, not kept).
+        pretrained: game -> dataset content hash of each game the encoder was pretrained on.
+        **options: :func:`probe_play`'s options (max_frames, seed, plot_dir, gamma, ...).
+
+    Returns:
+        (game -> probe result, input hashes: ``probe:<game>`` -> the dataset hash of each game
+        in ``games``, ``dataset:<game>`` -> that of each pretrained game).
+
+    Raises:
+        ValueError: a held-out game's recording is a pretraining one.
+    """
+    results: dict[str, dict[str, Any]] = {}
+    hashes: dict[str, str] = {}
+    for source in sources:
+        frames = source.prepare()
+        for game, dataset in zip(source.games, frames.datasets, strict=True):
+            same = [g for g, h in pretrained.items() if h == dataset.content_hash]
+            if game not in pretrained and same:
+                raise ValueError(
+                    f"probe.games: {game}'s play data ({dataset.root}) is the recording of "
+                    f"{same[0]} that the encoder was pretrained on; record the held-out game "
+                    f"on its own (navlab-data data.games=[{game}])"
+                )
+            hashes[f"probe:{game}"] = dataset.content_hash
+        train, held_out = source.split()
+        found = probe_play(
+            encoder,
+            frames,
+            train,
+            held_out,
+            task_names=list(source.games),
+            frame_stack=source.frame_stack,
+            **options,
+        )
+        for game, r in found.items():
+            results[game] = {
+                **r,
+                "dataset": hashes[f"probe:{game}"],
+                "pretrained_on": game in pretrained,
+            }
+    kept = {g: results[g] for g in games if g in results}
+    provenance = {f"probe:{g}": hashes[f"probe:{g}"] for g in games}
+    provenance.update({f"dataset:{g}": h for g, h in pretrained.items()})
+    return kept, provenance
