@@ -55,6 +55,7 @@ probe:
   enabled: true
   games: null   # null: the training games; a list, any mix, e.g. [SpaceInvaders, Phoenix, AirRaid]
   test_fraction: 0.5   # a held-out game: share of its episodes scored (the rest fit the probe)
+  root: null           # where the held-out games' play data lies; null: data.root
   max_frames: 10000
   gamma: 0.95
   truncate: true

@@ -181,8 +181,9 @@ def _probe(
 
     A game of the training data (``data.games``) is fit on its training episodes and scored on
     its validation episodes, which pretraining never trains on. Any other game is a transfer
-    probe: its play data was recorded but never pretrained on, and its episodes are split by a
-    seeded draw of ``probe.test_fraction`` of them for scoring. Each result names its game's
+    probe: its play data (under ``probe.root``, default the training data's root) was recorded
+    but never pretrained on, and its episodes are split by a seeded draw of
+    ``probe.test_fraction`` of them for scoring. Each result names its game's
     dataset hash and whether the encoder was pretrained on that game; a held-out game whose
     recording is one the encoder was pretrained on is refused.
 
@@ -216,8 +217,9 @@ def _probe(
     if heldout:
         if not 0.0 < p.test_fraction < 1.0:
             raise ValueError(f"probe.test_fraction: expected (0, 1), got {p.test_fraction}")
+        where = {} if p.root is None else {"root": p.root}
         sources.append(
-            instantiate(cfg.data.datamodule, games=heldout, val_fraction=p.test_fraction)
+            instantiate(cfg.data.datamodule, games=heldout, val_fraction=p.test_fraction, **where)
         )
     results, hashes = probe_games(
         load_encoder(artifact),

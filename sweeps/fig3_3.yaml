@@ -14,6 +14,7 @@ rl_methods: [vep, tcn, som, vip, random, random_policy, vep_indomain]   # + floo
 train_games: [DemonAttack, SpaceInvaders]
 heldout_games: [Phoenix, AirRaid, Carnival, BeamRider]
 games: [DemonAttack, SpaceInvaders, Phoenix, AirRaid, Carnival, BeamRider]
+agent_games: ["[DemonAttack]", "[SpaceInvaders]"]   # one navlab-data job per training game
 stages:
   data:
     command: navlab-data
@@ -91,6 +92,39 @@ stages:
       - tags.figure=${figure}
       - tags.task=\${env.game}
       - resume=auto
+  agent_data:   # play data of a trained agent, as upstream's: each training game's PPO run on
+    # the frozen random encoder (seed 0, from the rl stage) plays it, sampling its policy
+    command: navlab-data
+    params: {data.games: "${agent_games}"}
+    subdir: \${data.games.0}
+    overrides:
+      - data=atari_play
+      - resume=auto
+      - data.agent=policy
+      - data.policy=${out}/rl/random-\${data.games.0}-s0
+      - paths.data_dir=${out}/data_agent
+  pretrain_agent:   # the same pretrainings on the agent's play data (the Atari side of Fig. 3.8)
+    command: navlab-pretrain
+    params: {objective: "${methods}", seed: "${seeds}"}
+    subdir: \${tags.method}-s\${seed}
+    overrides:
+      - paths.data_dir=${out}/data_agent
+      - {data.games: "${train_games}"}
+      - {probe.games: "${games}"}
+      - probe.root=${out}/data/atari_play
+      - tags.figure=${figure}
+      - tags.method=\${hydra:runtime.choices.objective}_agent
+      - resume=auto
+  probe_agent:
+    command: navlab-figure
+    overrides:
+      - figure=tables
+      - runs=${out}/pretrain_agent
+      - out=${out}/probe_agent
+      - figure.file=manifest.json
+      - figure.values=[outputs.probe.Phoenix.r2,outputs.probe.AirRaid.r2,outputs.probe.Carnival.r2,outputs.probe.BeamRider.r2,outputs.probe.DemonAttack.r2,outputs.probe.SpaceInvaders.r2]
+      - figure.seeds: ${seeds}
+      - figure.title="Fig. 3.3 value probe R^2, encoders pretrained on a trained agent's play data"
   figure:
     command: navlab-figure
     overrides:
@@ -126,6 +160,13 @@ stages:
             method: vep
             baselines: [tcn, som, vip, random]
             panels: ${heldout_games}
+          - claim: "play data of a trained agent, as upstream recorded it, gives VEP a better value probe on unseen games than sticky-fire random play (does play-data quality matter?)"
+            source: [pretrain, pretrain_agent]
+            metric: outputs.probe.{panel}.r2
+            file: manifest.json
+            method: vep_agent
+            baselines: [vep]
+            panels: ${heldout_games}
           - claim: "the pretrained encoder is able to outperform baselines on the in-distribution"
             source: rl
             metric: auc
@@ -157,6 +198,8 @@ scales:
     pretrain: [experiment=atari_quickstart]
     rl: [ppo=cpu, ppo.total_frames=102400]
     floor: [ppo=cpu, ppo.total_frames=102400]
+    agent_data: [data.frames_per_game=30000, data.shard_size=5000]
+    pretrain_agent: [experiment=atari_quickstart]
     indomain: [experiment=atari_quickstart]
     ceiling: [ppo=cpu, ppo.total_frames=102400]
   thesis:   # play data of 100k frames per game, upstream RLlib PPO sizes (25M frames)
@@ -164,5 +207,7 @@ scales:
     pretrain: []
     rl: [ppo=thesis_atari]
     floor: [ppo=thesis_atari]
+    agent_data: [data.frames_per_game=100000]
+    pretrain_agent: []
     indomain: []
     ceiling: [ppo=thesis_atari]

@@ -200,3 +200,25 @@ def test_bad_claims_are_one_line_errors(tmp_path):
         "navlab-figure", "figure=claims", f"runs={tmp_path}", f"hydra.run.dir={tmp_path / 'g'}"
     )
     assert out.returncode == 2 and "figure.claims: expected at least one claim" in out.stderr
+
+
+def test_a_claim_can_compare_runs_of_two_sources(tmp_path):
+    _probe_runs(tmp_path)  # pretrain/: vep, tcn, random
+    for seed, r2 in enumerate(VEP):  # the same method on other play data: 0.05 better a seed
+        probe = {"Phoenix": {"r2": r2 + 0.05}}
+        manifest = {"task": "pretrain", "outputs": {"probe": probe}}
+        _job(tmp_path / "agent", f"s{seed}", method="vep_agent", seed=seed, manifest=manifest)
+    claim = {
+        "claim": "play data of a trained agent helps",
+        "source": ["pretrain", "agent"],
+        "metric": "outputs.probe.{panel}.r2",
+        "file": "manifest.json",
+        "method": "vep_agent",
+        "baselines": ["vep"],
+        "panels": ["Phoenix"],
+    }
+    write_claims_report(tmp_path, out=tmp_path / "c", claims=[claim])
+    with open(tmp_path / "c" / "claims.csv") as f:
+        (row,) = list(csv.DictReader(f))
+    assert float(row["estimate"]) == pytest.approx(0.05) and int(row["n"]) == 5
+    assert row["verdict"] == REPRODUCED  # the same +0.05 every seed: a zero-width interval

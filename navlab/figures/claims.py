@@ -194,9 +194,16 @@ def _auc(run_dir: Path, y: str, weights: str) -> float:
 
 def claim_values(root: Path, claim: Mapping[str, Any], group_by: Sequence[str]) -> Values:
     """Every (panel, method)'s value per seed for one claim's metric, from the runs under
-    ``root / claim["source"]``; runs that cannot count (``figure=curves``'s and
-    ``figure=tables``'s rules) are left out."""
-    source = root / claim["source"]
+    ``root / claim["source"]`` (or under each of a list of sources, e.g. the pretrainings on two
+    kinds of play data); runs that cannot count (``figure=curves``'s and ``figure=tables``'s
+    rules) are left out."""
+    sources = claim["source"]
+    if not isinstance(sources, str):
+        merged: Values = {}
+        for source in sources:
+            merged.update(claim_values(root, {**claim, "source": source}, group_by))
+        return merged
+    source = root / sources
     methods = [claim["method"], *claim["baselines"]]
     panels = claim.get("panels")
     metric = claim["metric"]
@@ -376,7 +383,8 @@ def write_claims_report(
         runs: the directory whose subdirectories (each claim's ``source``) hold the runs.
         out: where to write; None: ``runs``.
         name: the files' stem.
-        claims: the claims: ``claim`` (the thesis's words), ``source``, ``metric``, ``method``,
+        claims: the claims: ``claim`` (the thesis's words), ``source`` (a subdirectory of
+            ``runs``, or a list of them), ``metric``, ``method``,
             ``baselines``, and optionally ``panels``, ``panel_by`` (e.g. ``[tags.task]``),
             ``file`` (for a JSON value), ``kind`` (beats | ratio), ``ratio``, ``y``,
             ``weights``; see the module docstring.
