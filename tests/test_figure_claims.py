@@ -89,60 +89,20 @@ def test_claims_table_gives_each_row_and_claim_its_verdict(tmp_path):
                 task="Phoenix",
                 metrics=rows,
             )
+    probe = {"source": "pretrain", "metric": "outputs.probe.{panel}.r2", "file": "manifest.json"}
+    rl = {"source": "rl", "method": "vep", "baselines": ["tcn"], "panel_by": ["tags.task"]}
+    rl["panels"] = ["Phoenix"]
     claims = [
-        {
-            "claim": "VEP's probe beats TCN and random",
-            "source": "pretrain",
-            "metric": "outputs.probe.{panel}.r2",
-            "file": "manifest.json",
-            "method": "vep",
-            "baselines": ["tcn", "random"],
-            "panels": ["Phoenix"],
-        },
-        {
-            "claim": "VEP beats TCN on Pong's probe",
-            "source": "pretrain",
-            "metric": "outputs.probe.{panel}.r2",
-            "file": "manifest.json",
-            "method": "vep",
-            "baselines": ["tcn"],
-            "panels": ["Pong"],
-        },
-        {
-            "claim": "VEP beats TCN in RL",
-            "source": "rl",
-            "metric": "auc",
-            "method": "vep",
-            "baselines": ["tcn"],
-            "panel_by": ["tags.task"],
-            "panels": ["Phoenix"],
-        },
-        {
-            "claim": "up to 2x the best baseline",
-            "source": "rl",
-            "metric": "final",
-            "method": "vep",
-            "baselines": ["tcn"],
-            "panel_by": ["tags.task"],
-            "panels": ["Phoenix"],
-            "kind": "ratio",
-            "ratio": 2.0,
-        },
-        *(
-            {
-                "claim": f"apart by {f}x",
-                "source": "rl",
-                "metric": "auc",
-                "method": "vep",
-                "baselines": ["tcn"],
-                "panel_by": ["tags.task"],
-                "panels": ["Phoenix"],
-                "kind": "apart",
-                "factor": f,
-            }
-            for f in (3, 6)
-        ),
-    ]
+        {"claim": "VEP's probe beats TCN and random", **probe, "method": "vep",
+         "baselines": ["tcn", "random"], "panels": ["Phoenix"]},
+        {"claim": "VEP beats TCN on Pong's probe", **probe, "method": "vep",
+         "baselines": ["tcn"], "panels": ["Pong"]},
+        {"claim": "VEP beats TCN in RL", **rl, "metric": "auc"},
+        {"claim": "up to 2x the best baseline", **rl, "metric": "final", "kind": "ratio",
+         "ratio": 2.0},
+        *({"claim": f"apart by {f}x", **rl, "metric": "auc", "kind": "apart", "factor": f}
+          for f in (3, 6)),
+    ]  # fmt: skip
     report = write_claims_report(tmp_path, out=tmp_path / "claims", claims=claims)
     with open(tmp_path / "claims" / "claims.csv") as f:
         rows = list(csv.DictReader(f))
