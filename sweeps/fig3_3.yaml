@@ -125,6 +125,13 @@ stages:
       - figure.values=[outputs.probe.Phoenix.r2,outputs.probe.AirRaid.r2,outputs.probe.Carnival.r2,outputs.probe.BeamRider.r2,outputs.probe.DemonAttack.r2,outputs.probe.SpaceInvaders.r2]
       - figure.seeds: ${seeds}
       - figure.title="Fig. 3.3 value probe R^2, encoders pretrained on a trained agent's play data"
+  play_scores:   # how well each play-data condition's player played
+    command: navlab-figure
+    overrides:
+      - figure=play_scores
+      - runs=${out}
+      - out=${out}/play_scores
+      - figure.sources=[data/atari_play,data_agent/atari_play]
   figure:
     command: navlab-figure
     overrides:
