@@ -179,10 +179,10 @@ def _probe(
 ) -> tuple[dict, dict[str, str]]:
     """Value probe of the written encoder per game of ``probe.games``; prints a table.
 
-    A game of the training data (``data.games``) is fit on its training episodes and scored on
-    its validation episodes, which pretraining never trains on. Any other game is a transfer
-    probe: its play data (under ``probe.root``, default the training data's root) was recorded
-    but never pretrained on, and its episodes are split by a seeded draw of
+    A game of the training data (``data.datamodule.games``) is fit on its training episodes and
+    scored on its validation episodes, which pretraining never trains on. Any other game is a
+    transfer probe: its play data (under ``probe.root``, default the training data's root) was
+    recorded but never pretrained on, and its episodes are split by a seeded draw of
     ``probe.test_fraction`` of them for scoring. Each result names its game's
     dataset hash and whether the encoder was pretrained on that game; a held-out game whose
     recording is one the encoder was pretrained on is refused.
@@ -204,7 +204,7 @@ def _probe(
     from navlab.probes.play_probe import probe_games
 
     p = cfg.probe
-    training = list(cfg.data.games)
+    training = list(cfg.data.datamodule.games)
     games = training if p.games is None else list(p.games)
     heldout = [g for g in games if g not in training]
     pretrained = {}
@@ -278,7 +278,9 @@ def pretrain(cfg: DictConfig) -> None:
     )
     bev_probe = cfg.data.get("bev_probe")
     datamodule, dataset_hash, sizes, probe, probed = None, None, {}, {}, {}
-    probes_training = cfg.probe.games is None or set(cfg.probe.games) & set(cfg.data.games)
+    probes_training = cfg.probe.games is None or set(cfg.probe.games) & set(
+        cfg.data.datamodule.games
+    )
     if cfg.objective.train or (cfg.probe.enabled and (bev_probe or probes_training)):
         datamodule = instantiate(cfg.data.datamodule)
         dataset_hash = datamodule.prepare().content_hash
