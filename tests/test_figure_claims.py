@@ -177,7 +177,11 @@ def test_a_claim_can_compare_runs_of_two_sources(tmp_path):
         "baselines": ["vep"],
         "panels": ["Phoenix"],
     }
-    write_claims_report(tmp_path, out=tmp_path / "c", claims=[claim])
+    # A claim whose runs are not there (yet) has no verdict; the others still get theirs.
+    later = {**claim, "claim": "RL later", "source": "rl", "metric": "auc"}
+    text = write_claims_report(tmp_path, out=tmp_path / "c", claims=[claim, later]).read_text()
+    assert "| RL later | auc | no runs: runs: no directory" in text
+    assert "| **inconclusive** |" in text
     with open(tmp_path / "c" / "claims.csv") as f:
         (row,) = list(csv.DictReader(f))
     assert float(row["estimate"]) == pytest.approx(0.05) and int(row["n"]) == 5

@@ -245,7 +245,9 @@ def evaluate_claim(claim: Mapping[str, Any], values: Values, confidence: float =
     kind = claim.get("kind", "beats")
     method = claim["method"]
     panels = claim.get("panels") or sorted({p for p, _ in values})
-    rows = []
+    rows: list[Row] = []
+    if not values:  # no runs at all: no rows (the table says so)
+        return rows
     for panel in panels:
         mine = values.get((panel, method), {})
         if kind == "ratio":
@@ -348,7 +350,9 @@ def claims_markdown(
     for claim, rows, verdict in results:
         if not rows:
             lines.append(
-                f"| {claim['claim']} | {claim['metric']} | no runs | 0 | - | - | **{verdict}** |"
+                f"| {claim['claim']} | {claim['metric']} | no runs: "
+                f"{claim.get('missing', 'none for these methods and panels')} | 0 | - | - | "
+                f"**{verdict}** |"
             )
         for i, r in enumerate(rows):
             head = claim["claim"] if i == 0 else ""
@@ -404,7 +408,12 @@ def write_claims_report(
     out = root if out is None else Path(out)
     results = []
     for claim in claims:
-        rows = evaluate_claim(claim, claim_values(root, claim, group_by), confidence)
+        try:
+            values = claim_values(root, claim, group_by)
+        except (ValueError, FileNotFoundError) as err:  # no runs there (yet): no verdict
+            values = {}
+            claim = {**claim, "missing": " ".join(str(err).split())}
+        rows = evaluate_claim(claim, values, confidence)
         verdict = claim_verdict(claim.get("kind", "beats"), rows, claim.get("min_panels"))
         results.append((claim, rows, verdict))
     conf = round(100 * confidence)
