@@ -355,7 +355,7 @@ def claims_markdown(
                 f"**{verdict}** |"
             )
         for i, r in enumerate(rows):
-            head = claim["claim"] if i == 0 else ""
+            head, metric = (claim["claim"], claim["metric"]) if i == 0 else ("", "")
             if claim.get("kind") == "apart":
                 interval = f"half-widths {_fmt(r.low, digits)}, {_fmt(r.high, digits)}"
             elif math.isnan(r.low):
@@ -364,7 +364,7 @@ def claims_markdown(
                 interval = f"[{_fmt(r.low, digits)}, {_fmt(r.high, digits)}]"
             shown = f"**{verdict}** ({r.verdict})" if i == 0 else r.verdict
             lines.append(
-                f"| {head} | {claim['metric']} | {_measured(claim, r, digits)} | {r.n} | "
+                f"| {head} | {metric} | {_measured(claim, r, digits)} | {r.n} | "
                 f"{_fmt(r.estimate, digits)} | {interval} | {shown} |"
             )
     return "\n".join(lines) + "\n"
