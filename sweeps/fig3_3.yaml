@@ -80,6 +80,19 @@ stages:
       - tags.figure=${figure}
       - tags.method=vep_indomain
       - resume=auto
+  probe_indomain:   # the probe's ceiling: each held-out game's own in-domain encoder, scored on
+    # that game's validation episodes (a smaller test split than the transfer probe's half)
+    command: navlab-figure
+    overrides:
+      - figure=tables
+      - runs=${out}/indomain
+      - out=${out}/probe_indomain
+      - figure.file=manifest.json
+      - {figure.values: ["outputs.probe.{panel}.r2"]}
+      - figure.panel_by=[tags.task]
+      - figure.seeds: ${seeds}
+      - figure.panels: ${heldout_games}
+      - figure.title="Fig. 3.3 value probe R^2 of VEP pretrained on the game itself (ceiling)"
   ceiling:   # PPO on the in-domain encoders (end to end is ~30 min a run on 2 CPU cores)
     command: navlab-rl
     params: {env.game: "${heldout_games}", seed: "${seeds}"}

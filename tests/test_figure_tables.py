@@ -166,3 +166,14 @@ def test_navlab_figure_tables_from_the_command_line(tmp_path):
     assert not (tmp_path / "out" / "tables_collision_rate.png").exists()
     report = (tmp_path / "out" / "report.md").read_text()
     assert "tcn seed 1: no run below" in report and "`tcn-t100-s0`" in report
+
+
+def test_panel_in_a_value_path_is_each_runs_own_panel(tmp_path):
+    # Each run holds results for several towns; {panel} picks the run's own town's.
+    for seed in (0, 1):
+        for town in ("100", "101"):
+            result = {"by_town": {t: 10 * seed + int(t) for t in ("100", "101")}}
+            _job(tmp_path, f"m-t{town}-s{seed}", method="m", seed=seed, task=town, result=result)
+    tables = aggregate_tables(tmp_path, values=["by_town.{panel}"], panel_by=["tags.task"])
+    cells = {c.panel: c.values for c in tables.cells["by_town.{panel}"]}
+    assert cells == {"100": [100, 110], "101": [101, 111]} and not tables.lacking

@@ -11,7 +11,9 @@ The rules (also written into report.md):
 - A value is a dotted path into the run's JSON: ``success_rate``, ``anchor_accuracy.mean``,
   ``reconstruction.per_class.straight.iou``; an integer indexes a list (``rows.0.mean.acc``) and
   ``key:value`` over a list is the mean of the rest of the path over the elements whose ``key``
-  is ``value`` (``rows.mode:tsc.mean.acc``: TSC's ACC averaged over the test sequences).
+  is ``value`` (``rows.mode:tsc.mean.acc``: TSC's ACC averaged over the test sequences);
+  ``{panel}`` stands for the run's panel (``outputs.probe.{panel}.r2`` with ``panel_by:
+  [tags.task]``: each run's value probe on its own game).
 - A cell is mean +- t_{(1+c)/2, n-1} * s / sqrt(n) over the n seeds of the group in that panel
   that have the value (:func:`~navlab.figures.aggregate.confidence_interval`); one seed: no
   interval.
@@ -194,7 +196,7 @@ def aggregate_tables(
     for r in counted:
         for v in values:
             try:
-                found[v][r.path] = json_value(data[r.path], v)
+                found[v][r.path] = json_value(data[r.path], v.replace("{panel}", r.panel))
             except ValueError as err:
                 lacking.append(f"`{r.path.relative_to(root)}`: {file}: {err}")
     cells = {
