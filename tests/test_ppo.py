@@ -176,6 +176,7 @@ def test_learn_false_plays_the_uniform_random_policy_and_never_updates(artifacts
     assert not ckpt["policy"]["module.0.module.weight"].any()
     assert not ckpt["policy"]["module.0.module.bias"].any()
     assert not ckpt["optimizer"]["state"]
+    assert json.loads((run / "manifest.json").read_text())["outputs"]["gradient_steps"] == 0
     rows = _metrics(run)
     assert [r["train/loss_objective"] for r in rows] == ["", ""]
     assert sum(int(r["train/episodes"]) for r in rows) >= 2  # games are played and counted

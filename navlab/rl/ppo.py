@@ -230,7 +230,7 @@ def derive_sizes(cfg: PPOConfig, num_envs: int) -> PPOSizes:
         epochs=cfg.epochs,
         iterations=iterations,
         total_frames=iterations * fpb,
-        gradient_steps=iterations * cfg.epochs * (fpb // mb),
+        gradient_steps=iterations * cfg.epochs * (fpb // mb) if cfg.learn else 0,
         evaluations=sum(_evaluates(i, cfg, iterations) for i in range(1, iterations + 1)),
     )
 
