@@ -63,6 +63,17 @@ def test_table_per_source_and_game(tmp_path):
     assert rows[1]["ci_half_width"] == ""  # one episode: no interval
     text = (tmp_path / "play_scores.md").read_text()
     assert "| agent/atari_play | Pong | policy (rl/random-Pong-s0) | 2 | 1 | 10.0 ± - |" in text
+    partial = run_cli(
+        "navlab-figure",
+        "figure=play_scores",
+        f"runs={tmp_path}",
+        "figure.sources=[data/atari_play,later]",
+        f"out={tmp_path / 'partial'}",
+        f"hydra.run.dir={tmp_path / 'log3'}",
+    )
+    assert partial.returncode == 0, partial.stderr
+    text = (tmp_path / "partial" / "play_scores.md").read_text()
+    assert "## Missing play data" in text and "later: no play dataset" in text
     bad = run_cli(
         "navlab-figure",
         "figure=play_scores",
@@ -70,4 +81,4 @@ def test_table_per_source_and_game(tmp_path):
         "figure.sources=[nothing]",
         f"hydra.run.dir={tmp_path / 'log2'}",
     )
-    assert bad.returncode == 2 and "figure.sources: no play dataset" in bad.stderr
+    assert bad.returncode == 2 and "nothing: no play dataset" in bad.stderr

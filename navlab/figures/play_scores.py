@@ -31,15 +31,14 @@ def episode_returns(dataset: FrameDataset) -> np.ndarray:
     return totals[ended[ends - 1]]
 
 
-def _rows(root: Path, sources: Sequence[str], confidence: float) -> list[dict]:
-    rows = []
+def _rows(root: Path, sources: Sequence[str], confidence: float) -> tuple[list[dict], list[str]]:
+    """The rows of every dataset found, and one line per source without any."""
+    rows, missing = [], []
     for source in sources:
         folder = root / source
         games = sorted(p.parent for p in folder.glob("*/manifest.json"))
         if not games:
-            raise FileNotFoundError(
-                f"figure.sources: no play dataset (*/manifest.json) in {folder}"
-            )
+            missing.append(f"{folder}: no play dataset (*/manifest.json) there (not recorded yet?)")
         for path in games:
             dataset = FrameDataset(path)
             returns = episode_returns(dataset)
@@ -59,7 +58,9 @@ def _rows(root: Path, sources: Sequence[str], confidence: float) -> list[dict]:
                     "max": float(returns.max()) if len(returns) else float("nan"),
                 }
             )
-    return rows
+    if not rows:
+        raise FileNotFoundError(f"figure.sources: {'; '.join(missing)}")
+    return rows, missing
 
 
 def write_play_scores_report(
@@ -86,13 +87,13 @@ def write_play_scores_report(
 
     Raises:
         ValueError: no source given.
-        FileNotFoundError: a source holds no play dataset.
+        FileNotFoundError: no source holds a play dataset (one that holds none is listed).
     """
     if not sources:
         raise ValueError("figure.sources: expected at least one folder of play datasets")
     root = Path(runs)
     out = root if out is None else Path(out)
-    rows = _rows(root, sources, confidence)
+    rows, missing = _rows(root, sources, confidence)
     conf = round(100 * confidence)
     keys = ["source", "game", "agent", "frames", "episodes", "mean", "half", "min", "max"]
     table = io.StringIO()
@@ -119,6 +120,8 @@ def write_play_scores_report(
         "Student-t interval over those episodes. CSV: "
         f"[{name}.csv]({name}.csv).",
     ]
+    if missing:
+        lines += ["", "## Missing play data", "", *(f"- {m}" for m in missing)]
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / f"{name}.csv", table.getvalue().encode())
     report = out / f"{name}.md"
