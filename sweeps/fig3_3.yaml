@@ -211,8 +211,9 @@ stages:
             kind: ratio
             ratio: 2.0
 scales:
-  # Measured (2 cores, 2026-12-15): ~72 s a pretraining, 213 s a PPO run alone or 97 s a run
-  # with -- hydra/launcher=joblib (2 at a time): about 1 h 50 min in all (docs/figures.md).
+  # Measured (2 cores, -- hydra/launcher=joblib, 2 jobs at a time, 2026-12-22): data 91 s; the
+  # 25 pretrainings with the six-game probe 2,974 s. Not measured yet at 5 seeds: the RL stages
+  # (2026-12-15, the 2-seed sweep: 213 s a PPO run alone, 97 s a run with joblib) and the rest.
   cpu:
     data: [data.frames_per_game=30000, data.shard_size=5000]
     pretrain: [experiment=atari_quickstart]
