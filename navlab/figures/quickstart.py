@@ -171,7 +171,7 @@ def noise_statement(
         "Seeds: 1 per encoder. With one seed the spread between pretraining seeds and between "
         "PPO seeds is not measured, so nothing here ranks the encoders; `navlab-sweep fig3_3` "
         "runs 5 seeds and gives each thesis claim a verdict from paired differences "
-        "(claims/claims.md).",
+        "(its claims table: outputs/sweeps/fig3_3/claims/claims.md).",
         "",
     ]
     names = list(probes)
